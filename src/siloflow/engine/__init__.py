@@ -1,0 +1,5 @@
+"""The DEM engine: state arrays, neighbour search, contact history and the time step."""
+
+from .engine import GRAVITY, Contacts, Engine
+
+__all__ = ["Engine", "Contacts", "GRAVITY"]

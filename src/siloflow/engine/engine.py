@@ -1,0 +1,402 @@
+"""The public engine: build a state from arrays, step it, read it back."""
+
+from __future__ import annotations
+
+import math
+import warnings
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+
+from ..geometry.silo import Silo
+from ..physics.parameters import WALL_NAMES, ContactTable, Material
+from ..physics.species import SpeciesTable
+from . import cpu
+from .state import Arrays, Params, allocate, grow_history, grow_neighbours, memory_bytes
+
+GRAVITY = (0.0, 0.0, -10.0)  # m/s^2, the paper's g along −z
+
+
+@dataclass(frozen=True, eq=False)
+class Contacts:
+    """Contacts at the last force evaluation (SI units; forces act on the first body).
+
+    pairs        (M, 2) particle ids (i < j);  pair_force (M, 3) force on i;  pair_point (M, 3)
+                 contact point;  pair_overlap (M,) δ.
+    wall_pairs   (K, 2) (particle id, wall id: 0 cylinder, 1 plate);  wall_force, wall_point,
+                 wall_overlap likewise.
+    """
+
+    pairs: np.ndarray
+    pair_force: np.ndarray
+    pair_point: np.ndarray
+    pair_overlap: np.ndarray
+    wall_pairs: np.ndarray
+    wall_force: np.ndarray
+    wall_point: np.ndarray
+    wall_overlap: np.ndarray
+
+
+def _as_vectors(name, value, n, width):
+    if value is None:
+        return np.zeros((n, width))
+    a = np.asarray(value, dtype=np.float64)
+    if a.shape != (n, width):
+        raise ValueError(f"{name}: shape {a.shape} should be ({n}, {width})")
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"{name}: value {a[~np.isfinite(a)].flat[0]!r} is not finite")
+    return a
+
+
+class Engine:
+    """DEM of polydisperse frictional spheres, optionally inside a silo (SPEC §1–4).
+
+    Parameters (SI units)
+    positions           (N, 3) particle centres, m.
+    species / radii     (N,) species index into ``species_table``, or radii (m). With radii and
+                        no table, the table is made of the distinct radii.
+    species_table       :class:`SpeciesTable`; its density sets the masses.
+    material            :class:`Material` (contact-law constants).
+    walls               :class:`Silo` (default: no walls).
+    velocities, angular_velocities  (N, 3), default 0;  orientations (N, 4) unit quaternions
+                        (scalar first), default identity.
+    dt                  time step, s; default t_c/50 of the fastest contact (SPEC §3).
+    skin                Verlet skin, m; default 0.2 × the smallest radius.
+    gravity             m/s^2.
+    threads             Numba threads (default: all cores).
+    force_dt            allow dt > t_c/5.
+
+    Particle ids are 0 … N−1 in the order given; every array read from the engine is in
+    ascending id order.
+    """
+
+    def __init__(self, positions, *, species=None, radii=None, species_table: SpeciesTable | None = None,
+                 material: Material = Material(), walls: Silo | None = None, velocities=None,
+                 angular_velocities=None, orientations=None, dt: float | None = None, skin: float | None = None,
+                 gravity=GRAVITY, threads: int | None = None, force_dt: bool = False):
+        pos = np.asarray(positions, dtype=np.float64)
+        if pos.ndim != 2 or pos.shape[1] != 3 or pos.shape[0] == 0:
+            raise ValueError(f"positions: shape {pos.shape} should be (N, 3) with N >= 1")
+        n = pos.shape[0]
+        pos = _as_vectors("positions", pos, n, 3)
+        if (species is None) == (radii is None):
+            raise ValueError("give exactly one of species= (indices) or radii= (m)")
+        if radii is not None:
+            radii = np.asarray(radii, dtype=np.float64).reshape(-1)
+            if radii.shape != (n,):
+                raise ValueError(f"radii: shape {radii.shape} should be ({n},)")
+            if species_table is None:
+                bad = radii[~(np.isfinite(radii) & (radii > 0))]
+                if bad.size:
+                    raise ValueError(f"radii: value {bad[0]!r} must be positive")
+                species_table = SpeciesTable(tuple(np.unique(radii)[::-1]))
+            species = species_table.index_of(radii)
+        elif species_table is None:
+            raise ValueError("species= needs species_table=")
+        species = np.asarray(species)
+        if species.shape != (n,) or not np.issubdtype(species.dtype, np.integer):
+            raise ValueError(f"species: shape {species.shape} and dtype {species.dtype} should be ({n},) integers")
+        if species.min() < 0 or species.max() >= species_table.count:
+            bad = species[(species < 0) | (species >= species_table.count)][0]
+            raise ValueError(f"species: index {bad!r} is not in the table of {species_table.count} species")
+
+        self.species_table = species_table
+        self.material = material
+        self.table = ContactTable.build(species_table, material)
+        self.walls = walls if walls is not None else Silo.none()
+        if dt is None:
+            dt = self.table.time_step()
+        for message in self.table.check_time_step(float(dt), force=force_dt):
+            warnings.warn(message, stacklevel=2)
+        r_min = min(species_table.radius)
+        r_max = max(species_table.radius)
+        skin = 0.2 * r_min if skin is None else float(skin)
+        if not (math.isfinite(skin) and skin > 0):
+            raise ValueError(f"skin = {skin!r} must be positive (m)")
+        g = tuple(float(x) for x in gravity)
+        if len(g) != 3 or not all(math.isfinite(x) for x in g):
+            raise ValueError(f"gravity = {gravity!r} must be three finite numbers (m/s^2)")
+        if threads is not None and not (1 <= int(threads) <= numba.config.NUMBA_NUM_THREADS):
+            raise ValueError(f"threads = {threads!r} must be between 1 and {numba.config.NUMBA_NUM_THREADS}")
+        self.threads = None if threads is None else int(threads)
+        self._r_max = r_max
+        self._base_params = dict(
+            radius=species_table.radii, mass=species_table.mass, inv_mass=1.0 / species_table.mass,
+            inv_inertia=1.0 / species_table.inertia, k_n=self.table.k_n, gamma_n=self.table.gamma_n,
+            k_t=self.table.k_t, gamma_t=self.table.gamma_t, mu=self.table.mu, wall_k_n=self.table.wall_k_n,
+            wall_gamma_n=self.table.wall_gamma_n, wall_k_t=self.table.wall_k_t,
+            wall_gamma_t=self.table.wall_gamma_t, wall_mu=self.table.wall_mu, gx=g[0], gy=g[1], gz=g[2],
+            dt=float(dt), skin=skin, cell_size=2.0 * r_max + skin, clamp_normal=bool(material.clamp_normal))
+        self._set_walls(self.walls)
+
+        self._arrays = allocate(capacity=n, n_ids=n, hist_cap=8, nbr_cap=16)
+        a = self._arrays
+        a.pos[:] = pos
+        a.vel[:] = _as_vectors("velocities", velocities, n, 3)
+        a.omega[:] = _as_vectors("angular_velocities", angular_velocities, n, 3)
+        if orientations is None:
+            a.quat[:, 0] = 1.0
+        else:
+            q = _as_vectors("orientations", orientations, n, 4)
+            norm = np.linalg.norm(q, axis=1)
+            if np.any(norm == 0):
+                raise ValueError("orientations: a quaternion is zero")
+            a.quat[:] = q / norm[:, None]
+        a.species[:] = species
+        a.ids[:] = np.arange(n, dtype=np.int32)
+        self._n = n
+        self.time = 0.0
+        self.steps = 0
+        self.rebuilds = 0
+        self.removed_mass = 0.0
+        self.removed_count = 0
+        self._rebuild()
+        self._forces(update_history=False)
+
+    # ----------------------------------------------------------------- configuration
+    def _set_walls(self, walls: Silo):
+        if walls.outlet_z is not None:
+            outlet = walls.outlet_z
+        elif walls.plate:
+            outlet = -10.0 * self._r_max
+        else:
+            outlet = -math.inf
+        self.walls = walls
+        self._params = Params(**self._base_params, has_cylinder=walls.cylinder_radius is not None,
+                              cylinder_radius=walls.cylinder_radius or 0.0, has_plate=bool(walls.plate),
+                              orifice_radius=float(walls.effective_orifice_radius), outlet_z=float(outlet))
+
+    def open_orifice(self):
+        """Open the hole in the bottom plate (takes effect at the next step)."""
+        self._set_walls(Silo(**{**self.walls.__dict__, "orifice_open": True}))
+
+    def close_orifice(self):
+        self._set_walls(Silo(**{**self.walls.__dict__, "orifice_open": False}))
+
+    @property
+    def dt(self) -> float:
+        return self._params.dt
+
+    @property
+    def skin(self) -> float:
+        return self._params.skin
+
+    @property
+    def outlet_z(self) -> float:
+        return self._params.outlet_z
+
+    # ----------------------------------------------------------------- stepping
+    def _threads(self):
+        if self.threads is not None:
+            numba.set_num_threads(self.threads)
+        else:
+            numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
+
+    def _rebuild(self):
+        while True:
+            most = cpu.rebuild(self._arrays, self._params, self._n)
+            self.rebuilds += 1
+            if most <= self._arrays.nbr.shape[1]:
+                return
+            self._arrays = grow_neighbours(self._arrays, int(most * 1.25) + 2)
+
+    def _forces(self, update_history: bool):
+        overflow = cpu.compute_forces(self._arrays, self._params, self._n, update_history, False)
+        while overflow:
+            needed = int(self._arrays.nbr_count[: self._n].max())
+            self._arrays = grow_history(self._arrays, max(needed, int(self._arrays.hist_partner.shape[1] * 1.5)))
+            overflow = cpu.compute_forces(self._arrays, self._params, self._n, update_history, True)
+
+    def step(self, n_steps: int = 1, on_outlet=None) -> None:
+        """Advance ``n_steps`` time steps.
+
+        Particles whose centre falls below the outlet height are handed to ``on_outlet(engine,
+        ids)`` after the step in which they crossed it; it may :meth:`remove` or :meth:`relocate`
+        them. Without a callback they are removed.
+        """
+        if int(n_steps) != n_steps or n_steps < 0:
+            raise ValueError(f"n_steps = {n_steps!r} must be a non-negative integer")
+        self._threads()
+        remaining = int(n_steps)
+        force_rebuild = False
+        while remaining > 0:
+            status, done, rebuilds = cpu.advance(self._arrays, self._params, self._n, remaining, force_rebuild)
+            force_rebuild = False
+            self.rebuilds += rebuilds
+            if status in (cpu.NEIGHBOUR_OVERFLOW, cpu.HISTORY_OVERFLOW):
+                if status == cpu.NEIGHBOUR_OVERFLOW:
+                    self.rebuilds -= 1  # counted again by _rebuild
+                    self._rebuild()
+                    self._forces(update_history=True)
+                else:
+                    overflow = 1
+                    while overflow:
+                        needed = int(self._arrays.nbr_count[: self._n].max())
+                        self._arrays = grow_history(self._arrays,
+                                                    max(needed, int(self._arrays.hist_partner.shape[1] * 1.5)))
+                        overflow = cpu.compute_forces(self._arrays, self._params, self._n, True, True)
+                cpu.kick(self._arrays, self._params, self._n, 0.5)
+                done += 1
+            self.steps += done
+            self.time += done * self.dt
+            remaining -= done
+            if status == cpu.OUTLET or (status != cpu.DONE and self._below_outlet().size):
+                ids = self._below_outlet()
+                if ids.size:
+                    (on_outlet or Engine.remove)(self, ids)
+                    force_rebuild = False  # remove/relocate rebuild the list themselves
+
+    def run(self, duration: float, on_outlet=None) -> None:
+        """Advance by ``duration`` seconds (rounded to whole steps)."""
+        if not (math.isfinite(duration) and duration >= 0):
+            raise ValueError(f"duration = {duration!r} must be zero or positive (s)")
+        self.step(int(round(duration / self.dt)), on_outlet=on_outlet)
+
+    def _below_outlet(self) -> np.ndarray:
+        a = self._arrays
+        return np.sort(a.ids[: self._n][a.pos[: self._n, 2] < self._params.outlet_z])
+
+    # ----------------------------------------------------------------- editing
+    def _slots_of(self, ids) -> np.ndarray:
+        ids = np.unique(np.asarray(ids, dtype=np.int64))
+        slot_of = np.full(self._arrays.hist_count.shape[0], -1, np.int64)
+        slot_of[self._arrays.ids[: self._n]] = np.arange(self._n)
+        bad = ids[(ids < 0) | (ids >= slot_of.size)]
+        if bad.size == 0:
+            bad = ids[slot_of[ids] < 0]
+        if bad.size:
+            raise ValueError(f"particle id {int(bad[0])} is not in the engine")
+        return slot_of[ids]
+
+    def remove(self, ids) -> None:
+        """Take particles out (their contacts are forgotten on both sides)."""
+        slots = self._slots_of(ids)
+        if slots.size == 0:
+            return
+        a = self._arrays
+        cpu.forget_contacts(a, a.ids[slots].astype(np.int32))
+        self.removed_mass += float(self.species_table.mass[a.species[slots]].sum())
+        self.removed_count += slots.size
+        keep = np.ones(self._n, bool)
+        keep[slots] = False
+        a.order[: keep.sum()] = np.flatnonzero(keep)
+        cpu.permute(a, self._n)
+        self._n = int(keep.sum())
+        if self._n:
+            self._rebuild()
+
+    def relocate(self, ids, positions, velocities=None) -> None:
+        """Move particles to new positions (at rest unless ``velocities``), erasing their contacts.
+
+        Their force is reset to gravity alone until the next step computes it.
+        """
+        slots = self._slots_of(ids)
+        if slots.size != np.unique(np.asarray(ids)).size or slots.size != np.asarray(ids).size:
+            raise ValueError("relocate: ids must be distinct")
+        order = np.argsort(np.asarray(ids))
+        pos = _as_vectors("positions", np.asarray(positions, dtype=float).reshape(-1, 3)[order], slots.size, 3)
+        vel = _as_vectors("velocities", None if velocities is None
+                          else np.asarray(velocities, dtype=float).reshape(-1, 3)[order], slots.size, 3)
+        a = self._arrays
+        cpu.forget_contacts(a, a.ids[slots].astype(np.int32))
+        a.pos[slots] = pos
+        a.vel[slots] = vel
+        a.omega[slots] = 0.0
+        a.torque[slots] = 0.0
+        m = self.species_table.mass[a.species[slots]]
+        a.force[slots] = m[:, None] * np.array([self._params.gx, self._params.gy, self._params.gz])
+        self._rebuild()
+
+    # ----------------------------------------------------------------- reading
+    @property
+    def n(self) -> int:
+        """Number of particles in the engine."""
+        return self._n
+
+    def _by_id(self, a):
+        order = np.argsort(self._arrays.ids[: self._n], kind="stable")
+        return a[: self._n][order].copy()
+
+    @property
+    def ids(self) -> np.ndarray:
+        return np.sort(self._arrays.ids[: self._n])
+
+    @property
+    def positions(self) -> np.ndarray:
+        return self._by_id(self._arrays.pos)
+
+    @property
+    def velocities(self) -> np.ndarray:
+        return self._by_id(self._arrays.vel)
+
+    @property
+    def angular_velocities(self) -> np.ndarray:
+        return self._by_id(self._arrays.omega)
+
+    @property
+    def orientations(self) -> np.ndarray:
+        return self._by_id(self._arrays.quat)
+
+    @property
+    def forces(self) -> np.ndarray:
+        """Total force on each particle at the last evaluation, gravity included (N)."""
+        return self._by_id(self._arrays.force)
+
+    @property
+    def torques(self) -> np.ndarray:
+        return self._by_id(self._arrays.torque)
+
+    @property
+    def species(self) -> np.ndarray:
+        return self._by_id(self._arrays.species)
+
+    @property
+    def radii(self) -> np.ndarray:
+        return self.species_table.radii[self.species]
+
+    @property
+    def masses(self) -> np.ndarray:
+        return self.species_table.mass[self.species]
+
+    def contacts(self) -> Contacts:
+        """Every contact at the last force evaluation (see :class:`Contacts`)."""
+        a, p = self._arrays, self._params
+        n_pairs, n_walls = cpu.count_contacts(a, p, self._n)
+        out = Contacts(np.zeros((n_pairs, 2), np.int64), np.zeros((n_pairs, 3)), np.zeros((n_pairs, 3)),
+                       np.zeros(n_pairs), np.zeros((n_walls, 2), np.int64), np.zeros((n_walls, 3)),
+                       np.zeros((n_walls, 3)), np.zeros(n_walls))
+        cpu.fill_contacts(a, p, self._n, out.pairs, out.pair_force, out.pair_point, out.pair_overlap,
+                          out.wall_pairs, out.wall_force, out.wall_point, out.wall_overlap)
+        return out
+
+    def energy(self) -> dict[str, float]:
+        """Energies (J): translational and rotational kinetic, gravitational (from z = 0 along g),
+        and the elastic energy of the normal springs, ½ k_n δ² summed over contacts."""
+        m = self.masses
+        inertia = self.species_table.inertia[self.species]
+        pos = self.positions
+        g = np.array([self._params.gx, self._params.gy, self._params.gz])
+        c = self.contacts()
+        species = np.empty(self._arrays.hist_count.shape[0], np.int64)
+        species[self.ids] = self.species
+        k_pair = self.table.k_n[species[c.pairs[:, 0]], species[c.pairs[:, 1]]]
+        k_wall = self.table.wall_k_n[c.wall_pairs[:, 1], species[c.wall_pairs[:, 0]]]
+        return {
+            "kinetic_translational": float(0.5 * np.sum(m * np.sum(self.velocities**2, axis=1))),
+            "kinetic_rotational": float(0.5 * np.sum(inertia * np.sum(self.angular_velocities**2, axis=1))),
+            "gravitational": float(-np.sum(m * (pos @ g))),
+            "elastic": float(0.5 * np.sum(k_pair * c.pair_overlap**2) + 0.5 * np.sum(k_wall * c.wall_overlap**2)),
+        }
+
+    @property
+    def memory_bytes(self) -> int:
+        """Bytes held by the engine's arrays."""
+        return memory_bytes(self._arrays)
+
+    @property
+    def capacities(self) -> dict[str, int]:
+        return {"neighbours": self._arrays.nbr.shape[1], "history": self._arrays.hist_partner.shape[1]}
+
+
+__all__ = ["Engine", "Contacts", "GRAVITY", "WALL_NAMES"]

@@ -1,0 +1,121 @@
+"""The engine's state: particle arrays, contact history, neighbour list and scratch space.
+
+Arrays are grouped in named tuples so that compiled kernels take one argument per group.
+Particle arrays are stored in *sorted* order (re-sorted by cell at every neighbour-list build);
+``ids`` gives each slot's permanent particle id. Contact history is indexed by id, so the
+re-sort never moves it.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numba
+import numpy as np
+
+N_WALLS = 2
+
+
+class Arrays(NamedTuple):
+    # particles (sorted slots, capacity rows; the first n are live)
+    pos: np.ndarray          # (cap, 3) m
+    vel: np.ndarray          # (cap, 3) m/s
+    omega: np.ndarray        # (cap, 3) rad/s
+    quat: np.ndarray         # (cap, 4) unit quaternion, scalar first
+    force: np.ndarray        # (cap, 3) N, total force incl. gravity at the last evaluation
+    torque: np.ndarray       # (cap, 3) N m
+    pos_ref: np.ndarray      # (cap, 3) m, positions at the last neighbour-list build
+    species: np.ndarray      # (cap,) int32
+    ids: np.ndarray          # (cap,) int32 permanent id
+    cell_of: np.ndarray      # (cap,) int32
+    order: np.ndarray        # (cap,) int32 permutation scratch
+    scratch_f: np.ndarray    # (cap, 4) float64 permutation scratch
+    scratch_i: np.ndarray    # (cap,) int32 permutation scratch
+    row_overflow: np.ndarray  # (cap,) uint8, 1 where a history row did not fit
+    # contact history, indexed by particle id; each particle keeps its own view of a contact
+    hist_partner: np.ndarray  # (n_ids, hist_cap) int32 partner id
+    hist_xi: np.ndarray       # (n_ids, hist_cap, 3) tangential spring ξ (m)
+    hist_count: np.ndarray    # (n_ids,) int32
+    wall_xi: np.ndarray       # (n_ids, N_WALLS, 3) tangential spring with each wall (m)
+    # neighbour list (full: each pair appears in both rows), sorted slots
+    nbr: np.ndarray          # (cap, nbr_cap) int32
+    nbr_count: np.ndarray    # (cap,) int32
+    # cell list
+    cell_start: np.ndarray   # (max_cells + 1,) int32
+    cell_fill: np.ndarray    # (max_cells,) int32
+    # per-thread row buffers for the history update
+    thread_partner: np.ndarray  # (threads, nbr_cap) int32
+    thread_xi: np.ndarray       # (threads, nbr_cap, 3)
+
+
+class Params(NamedTuple):
+    """Everything constant between events: species and contact tables, walls, Δt, skin."""
+    radius: np.ndarray       # (S,) m
+    mass: np.ndarray         # (S,) kg
+    inv_mass: np.ndarray     # (S,) 1/kg
+    inv_inertia: np.ndarray  # (S,) 1/(kg m^2)
+    k_n: np.ndarray          # (S, S) N/m
+    gamma_n: np.ndarray      # (S, S) kg/s
+    k_t: np.ndarray
+    gamma_t: np.ndarray
+    mu: np.ndarray
+    wall_k_n: np.ndarray     # (N_WALLS, S)
+    wall_gamma_n: np.ndarray
+    wall_k_t: np.ndarray
+    wall_gamma_t: np.ndarray
+    wall_mu: np.ndarray
+    gx: float
+    gy: float
+    gz: float
+    dt: float
+    skin: float
+    cell_size: float         # ≥ 2 r_max + skin
+    clamp_normal: bool
+    has_cylinder: bool
+    cylinder_radius: float
+    has_plate: bool
+    orifice_radius: float    # 0 while closed
+    outlet_z: float
+
+
+def allocate(capacity: int, n_ids: int, hist_cap: int, nbr_cap: int) -> Arrays:
+    """Allocate every array of the state (nothing is allocated later, except on growth)."""
+    threads = numba.config.NUMBA_NUM_THREADS
+    f = np.float64
+    i32 = np.int32
+    max_cells = 2 * capacity + 64
+    return Arrays(
+        pos=np.zeros((capacity, 3), f), vel=np.zeros((capacity, 3), f), omega=np.zeros((capacity, 3), f),
+        quat=np.zeros((capacity, 4), f), force=np.zeros((capacity, 3), f), torque=np.zeros((capacity, 3), f),
+        pos_ref=np.zeros((capacity, 3), f), species=np.zeros(capacity, i32), ids=np.zeros(capacity, i32),
+        cell_of=np.zeros(capacity, i32), order=np.zeros(capacity, i32), scratch_f=np.zeros((capacity, 4), f),
+        scratch_i=np.zeros(capacity, i32), row_overflow=np.zeros(capacity, np.uint8),
+        hist_partner=np.full((n_ids, hist_cap), -1, i32), hist_xi=np.zeros((n_ids, hist_cap, 3), f),
+        hist_count=np.zeros(n_ids, i32), wall_xi=np.zeros((n_ids, N_WALLS, 3), f),
+        nbr=np.zeros((capacity, nbr_cap), i32), nbr_count=np.zeros(capacity, i32),
+        cell_start=np.zeros(max_cells + 1, i32), cell_fill=np.zeros(max_cells, i32),
+        thread_partner=np.zeros((threads, nbr_cap), i32), thread_xi=np.zeros((threads, nbr_cap, 3), f),
+    )
+
+
+def grow_history(arrays: Arrays, hist_cap: int) -> Arrays:
+    """A copy of ``arrays`` whose history rows hold ``hist_cap`` contacts (old entries kept)."""
+    n_ids, old = arrays.hist_partner.shape
+    partner = np.full((n_ids, hist_cap), -1, np.int32)
+    xi = np.zeros((n_ids, hist_cap, 3))
+    partner[:, :old] = arrays.hist_partner
+    xi[:, :old] = arrays.hist_xi
+    return arrays._replace(hist_partner=partner, hist_xi=xi)
+
+
+def grow_neighbours(arrays: Arrays, nbr_cap: int) -> Arrays:
+    """A copy of ``arrays`` with ``nbr_cap`` neighbour slots per particle (the list must be rebuilt)."""
+    capacity = arrays.nbr.shape[0]
+    threads = arrays.thread_partner.shape[0]
+    return arrays._replace(nbr=np.zeros((capacity, nbr_cap), np.int32),
+                           thread_partner=np.zeros((threads, nbr_cap), np.int32),
+                           thread_xi=np.zeros((threads, nbr_cap, 3)))
+
+
+def memory_bytes(arrays: Arrays) -> int:
+    return sum(a.nbytes for a in arrays)
