@@ -6,7 +6,7 @@ The per-contact physics is :mod:`siloflow.physics.contact` and the wall geometry
 Scheme (velocity Verlet for translation; for spheres the same half kicks on ω are Fincham's
 leap-frog, ω_{n+½} = ω_{n−½} + Δt T_n / I):
 
-    v += ½Δt F/m, ω += ½Δt T/I            (fused with the previous step's second half kick)
+    v += ½Δt F/m, ω += ½Δt T/I            (in one pass with the previous step's second half kick)
     x += Δt v,    q ← exp(½Δt (0, ω)) ⊗ q
     [rebuild the neighbour list if some particle moved more than skin/2 since the last build]
     F, T ← contacts(x, v_{n+½}, ω_{n+½}) + m g   (tangential springs advanced once)
@@ -86,9 +86,11 @@ def _wall(p, wall, s, r, overlap, nx, ny, nz, v0, v1, v2, w0, w1, w2, xi0, xi1, 
 
 
 @numba.njit(parallel=True, cache=True)
-def kick_drift(st, p, n, kick):
-    """v += kick Δt F/m, ω += kick Δt T/I, then drift x and q by Δt.
+def kick_drift(st, p, n, half_kicks):
+    """``half_kicks`` times v += ½Δt F/m and ω += ½Δt T/I, then drift x and q by Δt.
 
+    Two half kicks (the previous step's second and this step's first) are applied as two
+    additions, so a run split into several calls is bitwise the same as one long call.
     Returns (largest squared displacement since the last build, number of centres below the outlet).
     """
     # Arrays written inside prange are bound to locals: Numba drops stores made through a tuple
@@ -99,11 +101,12 @@ def kick_drift(st, p, n, kick):
     below = 0
     for i in prange(n):
         s = st.species[i]
-        a = kick * dt * p.inv_mass[s]
-        b = kick * dt * p.inv_inertia[s]
+        a = 0.5 * dt * p.inv_mass[s]
+        b = 0.5 * dt * p.inv_inertia[s]
         for d in range(3):
-            vel[i, d] += a * st.force[i, d]
-            omega[i, d] += b * st.torque[i, d]
+            for _ in range(half_kicks):
+                vel[i, d] += a * st.force[i, d]
+                omega[i, d] += b * st.torque[i, d]
             pos[i, d] += dt * vel[i, d]
         q = advance_quaternion(quat[i, 0], quat[i, 1], quat[i, 2], quat[i, 3],
                                omega[i, 0], omega[i, 1], omega[i, 2], dt)
@@ -119,13 +122,13 @@ def kick_drift(st, p, n, kick):
 
 
 @numba.njit(parallel=True, cache=True)
-def kick(st, p, n, fraction):
-    """v += fraction Δt F/m, ω += fraction Δt T/I."""
+def half_kick(st, p, n):
+    """v += ½Δt F/m, ω += ½Δt T/I (the second half of a step)."""
     vel, omega = st.vel, st.omega
     for i in prange(n):
         s = st.species[i]
-        a = fraction * p.dt * p.inv_mass[s]
-        b = fraction * p.dt * p.inv_inertia[s]
+        a = 0.5 * p.dt * p.inv_mass[s]
+        b = 0.5 * p.dt * p.inv_inertia[s]
         for d in range(3):
             vel[i, d] += a * st.force[i, d]
             omega[i, d] += b * st.torque[i, d]
@@ -390,11 +393,11 @@ def advance(st, p, n, n_steps, force_rebuild):
     counted); the caller grows the storage and finishes it.
     """
     skin2 = (0.5 * p.skin) ** 2
-    factor = 0.5
+    half_kicks = 1
     rebuilds = 0
     for step in range(n_steps):
-        max_disp2, below = kick_drift(st, p, n, factor)
-        factor = 1.0
+        max_disp2, below = kick_drift(st, p, n, half_kicks)
+        half_kicks = 2
         if force_rebuild or max_disp2 > skin2:
             force_rebuild = False
             rebuilds += 1
@@ -403,7 +406,7 @@ def advance(st, p, n, n_steps, force_rebuild):
         if compute_forces(st, p, n, True, False) > 0:
             return HISTORY_OVERFLOW, step, rebuilds
         if below > 0 or step == n_steps - 1:
-            kick(st, p, n, 0.5)
+            half_kick(st, p, n)
             return (OUTLET if below > 0 else DONE), step + 1, rebuilds
     return DONE, n_steps, rebuilds
 
@@ -432,23 +435,23 @@ def count_contacts(st, p, n):
 
 
 @numba.njit(cache=True)
-def _half_step_velocity(st, p, i):
-    """v_{n+½} and ω_{n+½} of slot i, recovered from the on-step values: v − ½Δt F/m."""
+def _half_step_velocity(st, p, i, back):
+    """v_{n+½} and ω_{n+½} of slot i, recovered from the on-step values: v − ½Δt F/m (back = ½)."""
     s = st.species[i]
-    a = 0.5 * p.dt * p.inv_mass[s]
-    b = 0.5 * p.dt * p.inv_inertia[s]
+    a = back * p.dt * p.inv_mass[s]
+    b = back * p.dt * p.inv_inertia[s]
     return (st.vel[i, 0] - a * st.force[i, 0], st.vel[i, 1] - a * st.force[i, 1], st.vel[i, 2] - a * st.force[i, 2],
             st.omega[i, 0] - b * st.torque[i, 0], st.omega[i, 1] - b * st.torque[i, 1],
             st.omega[i, 2] - b * st.torque[i, 2])
 
 
 @numba.njit(cache=True)
-def fill_contacts(st, p, n, pair_ids, pair_force, pair_point, pair_overlap,
-                  wall_ids, wall_force, wall_point, wall_overlap):
+def fill_contacts(st, p, n, back, pair_ids, pair_force, pair_point, pair_overlap, pair_spring,
+                  wall_ids, wall_force, wall_point, wall_overlap, wall_spring):
     """The contact list at the last force evaluation (the springs as stored, not advanced).
 
-    Pairs once each with id_i < id_j: (id_i, id_j), force on i, contact point, overlap. Walls:
-    (id, wall), force on the particle, contact point, overlap. The forces are re-evaluated with
+    Pairs once each with id_i < id_j: (id_i, id_j), force on i, contact point, overlap, spring
+    (i's view). Walls: (id, wall), force on the particle, contact point, overlap, spring. The forces are re-evaluated with
     the half-step velocities that produced them.
     """
     kp = 0
@@ -457,7 +460,7 @@ def fill_contacts(st, p, n, pair_ids, pair_force, pair_point, pair_overlap,
         row = st.ids[i]
         s = st.species[i]
         ri = p.radius[s]
-        vi = _half_step_velocity(st, p, i)
+        vi = _half_step_velocity(st, p, i, back)
         for k in range(st.nbr_count[i]):
             j = st.nbr[i, k]
             partner = st.ids[j]
@@ -477,7 +480,7 @@ def fill_contacts(st, p, n, pair_ids, pair_force, pair_point, pair_overlap,
                     s0 = st.hist_xi[row, h, 0]
                     s1 = st.hist_xi[row, h, 1]
                     s2 = st.hist_xi[row, h, 2]
-            vj = _half_step_velocity(st, p, j)
+            vj = _half_step_velocity(st, p, j, back)
             overlap, _, _, _, ax, ay, az, f = _pair(st, p, i, j, vi[0], vi[1], vi[2], vi[3], vi[4], vi[5],
                                                     vj[0], vj[1], vj[2], vj[3], vj[4], vj[5], s0, s1, s2, 0.0)
             pair_ids[kp, 0] = row
@@ -488,6 +491,9 @@ def fill_contacts(st, p, n, pair_ids, pair_force, pair_point, pair_overlap,
             pair_point[kp, 1] = st.pos[i, 1] + ay
             pair_point[kp, 2] = st.pos[i, 2] + az
             pair_overlap[kp] = overlap
+            pair_spring[kp, 0] = s0
+            pair_spring[kp, 1] = s1
+            pair_spring[kp, 2] = s2
             kp += 1
         for wall in range(2):
             overlap, nx, ny, nz = _wall_geometry(p, wall, st.pos[i, 0], st.pos[i, 1], st.pos[i, 2], ri)
@@ -503,6 +509,8 @@ def fill_contacts(st, p, n, pair_ids, pair_force, pair_point, pair_overlap,
             wall_point[kw, 1] = st.pos[i, 1] + ay
             wall_point[kw, 2] = st.pos[i, 2] + az
             wall_overlap[kw] = overlap
+            for d in range(3):
+                wall_spring[kw, d] = st.wall_xi[row, wall, d]
             kw += 1
 
 

@@ -23,19 +23,29 @@ class Contacts:
     """Contacts at the last force evaluation (SI units; forces act on the first body).
 
     pairs        (M, 2) particle ids (i < j);  pair_force (M, 3) force on i;  pair_point (M, 3)
-                 contact point;  pair_overlap (M,) δ.
+                 contact point;  pair_overlap (M,) δ;  pair_spring (M, 3) tangential spring ξ
+                 as i sees it (j's is −ξ).
     wall_pairs   (K, 2) (particle id, wall id: 0 cylinder, 1 plate);  wall_force, wall_point,
-                 wall_overlap likewise.
+                 wall_overlap, wall_spring likewise.
     """
 
     pairs: np.ndarray
     pair_force: np.ndarray
     pair_point: np.ndarray
     pair_overlap: np.ndarray
+    pair_spring: np.ndarray
     wall_pairs: np.ndarray
     wall_force: np.ndarray
     wall_point: np.ndarray
     wall_overlap: np.ndarray
+    wall_spring: np.ndarray
+
+
+def table_fields(c: Contacts, kind: str):
+    names = ("pairs", "pair_force", "pair_point", "pair_overlap", "pair_spring")
+    if kind == "wall":
+        names = ("wall_pairs", "wall_force", "wall_point", "wall_overlap", "wall_spring")
+    return [getattr(c, k) for k in names]
 
 
 def _as_vectors(name, value, n, width):
@@ -45,7 +55,7 @@ def _as_vectors(name, value, n, width):
     if a.shape != (n, width):
         raise ValueError(f"{name}: shape {a.shape} should be ({n}, {width})")
     if not np.all(np.isfinite(a)):
-        raise ValueError(f"{name}: value {a[~np.isfinite(a)].flat[0]!r} is not finite")
+        raise ValueError(f"{name}: value {float(a[~np.isfinite(a)].flat[0])} is not finite")
     return a
 
 
@@ -66,6 +76,8 @@ class Engine:
     gravity             m/s^2.
     threads             Numba threads (default: all cores).
     force_dt            allow dt > t_c/5.
+    neighbour_capacity, history_capacity   initial slots per particle for neighbours and for
+                        contact springs; both grow by themselves when a particle needs more.
 
     Particle ids are 0 … N−1 in the order given; every array read from the engine is in
     ascending id order.
@@ -74,7 +86,8 @@ class Engine:
     def __init__(self, positions, *, species=None, radii=None, species_table: SpeciesTable | None = None,
                  material: Material = Material(), walls: Silo | None = None, velocities=None,
                  angular_velocities=None, orientations=None, dt: float | None = None, skin: float | None = None,
-                 gravity=GRAVITY, threads: int | None = None, force_dt: bool = False):
+                 gravity=GRAVITY, threads: int | None = None, force_dt: bool = False,
+                 neighbour_capacity: int = 16, history_capacity: int = 8):
         pos = np.asarray(positions, dtype=np.float64)
         if pos.ndim != 2 or pos.shape[1] != 3 or pos.shape[0] == 0:
             raise ValueError(f"positions: shape {pos.shape} should be (N, 3) with N >= 1")
@@ -89,7 +102,7 @@ class Engine:
             if species_table is None:
                 bad = radii[~(np.isfinite(radii) & (radii > 0))]
                 if bad.size:
-                    raise ValueError(f"radii: value {bad[0]!r} must be positive")
+                    raise ValueError(f"radii: value {float(bad[0])} must be positive")
                 species_table = SpeciesTable(tuple(np.unique(radii)[::-1]))
             species = species_table.index_of(radii)
         elif species_table is None:
@@ -99,7 +112,7 @@ class Engine:
             raise ValueError(f"species: shape {species.shape} and dtype {species.dtype} should be ({n},) integers")
         if species.min() < 0 or species.max() >= species_table.count:
             bad = species[(species < 0) | (species >= species_table.count)][0]
-            raise ValueError(f"species: index {bad!r} is not in the table of {species_table.count} species")
+            raise ValueError(f"species: index {int(bad)} is not in the table of {species_table.count} species")
 
         self.species_table = species_table
         self.material = material
@@ -130,7 +143,10 @@ class Engine:
             dt=float(dt), skin=skin, cell_size=2.0 * r_max + skin, clamp_normal=bool(material.clamp_normal))
         self._set_walls(self.walls)
 
-        self._arrays = allocate(capacity=n, n_ids=n, hist_cap=8, nbr_cap=16)
+        for name, value in (("neighbour_capacity", neighbour_capacity), ("history_capacity", history_capacity)):
+            if int(value) != value or value < 1:
+                raise ValueError(f"{name} = {value!r} must be a positive integer")
+        self._arrays = allocate(capacity=n, n_ids=n, hist_cap=int(history_capacity), nbr_cap=int(neighbour_capacity))
         a = self._arrays
         a.pos[:] = pos
         a.vel[:] = _as_vectors("velocities", velocities, n, 3)
@@ -202,6 +218,7 @@ class Engine:
             self._arrays = grow_neighbours(self._arrays, int(most * 1.25) + 2)
 
     def _forces(self, update_history: bool):
+        self._forces_from_half_step = update_history
         overflow = cpu.compute_forces(self._arrays, self._params, self._n, update_history, False)
         while overflow:
             needed = int(self._arrays.nbr_count[: self._n].max())
@@ -236,8 +253,9 @@ class Engine:
                         self._arrays = grow_history(self._arrays,
                                                     max(needed, int(self._arrays.hist_partner.shape[1] * 1.5)))
                         overflow = cpu.compute_forces(self._arrays, self._params, self._n, True, True)
-                cpu.kick(self._arrays, self._params, self._n, 0.5)
+                cpu.half_kick(self._arrays, self._params, self._n)
                 done += 1
+            self._forces_from_half_step = self._forces_from_half_step or done > 0
             self.steps += done
             self.time += done * self.dt
             remaining -= done
@@ -363,12 +381,18 @@ class Engine:
         """Every contact at the last force evaluation (see :class:`Contacts`)."""
         a, p = self._arrays, self._params
         n_pairs, n_walls = cpu.count_contacts(a, p, self._n)
-        out = Contacts(np.zeros((n_pairs, 2), np.int64), np.zeros((n_pairs, 3)), np.zeros((n_pairs, 3)),
-                       np.zeros(n_pairs), np.zeros((n_walls, 2), np.int64), np.zeros((n_walls, 3)),
-                       np.zeros((n_walls, 3)), np.zeros(n_walls))
-        cpu.fill_contacts(a, p, self._n, out.pairs, out.pair_force, out.pair_point, out.pair_overlap,
-                          out.wall_pairs, out.wall_force, out.wall_point, out.wall_overlap)
-        return out
+        def table(rows):
+            return (np.zeros((rows, 2), np.int64), np.zeros((rows, 3)), np.zeros((rows, 3)), np.zeros(rows),
+                    np.zeros((rows, 3)))
+        out = Contacts(*table(n_pairs), *table(n_walls))
+        back = 0.5 if self._forces_from_half_step else 0.0
+        cpu.fill_contacts(a, p, self._n, back, out.pairs, out.pair_force, out.pair_point, out.pair_overlap,
+                          out.pair_spring, out.wall_pairs, out.wall_force, out.wall_point, out.wall_overlap,
+                          out.wall_spring)
+        order = np.lexsort((out.pairs[:, 1], out.pairs[:, 0]))
+        wall_order = np.lexsort((out.wall_pairs[:, 1], out.wall_pairs[:, 0]))
+        return Contacts(*(x[order] for x in table_fields(out, "pair")),
+                        *(x[wall_order] for x in table_fields(out, "wall")))
 
     def energy(self) -> dict[str, float]:
         """Energies (J): translational and rotational kinetic, gravitational (from z = 0 along g),

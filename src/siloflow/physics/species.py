@@ -86,5 +86,5 @@ class SpeciesTable:
         idx = np.abs(radii[..., None] - table).argmin(axis=-1)
         bad = np.abs(table[idx] - radii) > 1e-9 * table[idx]
         if np.any(bad):
-            raise ValueError(f"radius {radii[bad].flat[0]!r} is not in the species table {self.radius!r}")
+            raise ValueError(f"radius {float(radii[bad].flat[0])} is not in the species table {self.radius}")
         return idx.astype(np.int32)

@@ -1,0 +1,163 @@
+"""Engine contracts: storage growth, threads, outlet hand-over, containment, input errors."""
+
+import numba
+import numpy as np
+import pytest
+from conftest import dense_random_packing, gas_in_cylinder
+
+import siloflow as sf
+
+
+def settling_silo(rng, n=300, **kw):
+    species = sf.SpeciesTable.paper()
+    r_b = species.radius[0]
+    pos, radii = gas_in_cylinder(n, 8 * r_b, species.radius, rng, spacing_factor=1.05)
+    walls = sf.Silo(cylinder_radius=8 * r_b, orifice_radius=3 * r_b)
+    return sf.Engine(pos, radii=radii, species_table=species, material=sf.Material(youngs_modulus=1.2e8),
+                     walls=walls, velocities=rng.normal(0, 0.3, (n, 3)), **kw)
+
+
+def state(engine):
+    c = engine.contacts()
+    return [engine.positions, engine.velocities, engine.angular_velocities, engine.forces, c.pairs,
+            c.pair_force, c.pair_spring, c.wall_spring]
+
+
+def test_small_capacities_grow_without_losing_contacts(rng):
+    seed = rng.integers(1 << 30)
+    roomy = settling_silo(np.random.default_rng(seed))
+    tight = settling_silo(np.random.default_rng(seed), neighbour_capacity=1, history_capacity=1)
+    for _ in range(5):
+        roomy.step(8000)
+        tight.step(8000)
+    assert tight.capacities["history"] > 1 and tight.capacities["neighbours"] > 1
+    assert len(tight.contacts().pairs) > tight.n // 2
+    for a, b in zip(state(roomy), state(tight)):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_result_does_not_depend_on_thread_count(rng):
+    if numba.config.NUMBA_NUM_THREADS < 2:
+        pytest.skip("needs 2 threads")
+    seed = rng.integers(1 << 30)
+    one = settling_silo(np.random.default_rng(seed), threads=1)
+    two = settling_silo(np.random.default_rng(seed), threads=2)
+    one.step(1500)
+    two.step(1500)
+    for a, b in zip(state(one), state(two)):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_settling_bed_stays_inside_closed_silo(rng):
+    engine = settling_silo(rng, n=400)
+    r_c = engine.walls.cylinder_radius
+    for _ in range(40):
+        engine.step(1000)
+        pos = engine.positions
+        assert pos[:, 2].min() > 0
+        assert np.hypot(pos[:, 0], pos[:, 1]).max() < r_c
+    assert engine.n == 400
+    # the bed rests on the plate
+    assert len(engine.contacts().wall_pairs) > 20
+
+
+def test_particles_below_outlet_are_handed_to_the_caller(rng):
+    engine = settling_silo(rng, n=300)
+    engine.step(30000)
+    engine.open_orifice()
+    seen = []
+
+    def keep_count(eng, ids):
+        assert np.all(eng.positions[np.searchsorted(eng.ids, ids), 2] < eng.outlet_z)
+        seen.extend(ids.tolist())
+        eng.remove(ids)
+
+    total_mass = engine.masses.sum()
+    engine.run(0.3, on_outlet=keep_count)
+    assert len(seen) > 10 and len(set(seen)) == len(seen)
+    assert engine.n == 300 - len(seen)
+    assert engine.removed_mass + engine.masses.sum() == pytest.approx(total_mass, rel=1e-12)
+    assert not set(seen) & set(engine.ids.tolist())
+
+
+def test_relocated_particles_restart_at_rest_without_springs(rng):
+    engine = settling_silo(rng, n=300)
+    engine.step(30000)
+    engine.open_orifice()
+
+    def reinsert(eng, ids):
+        top = eng.positions[:, 2].max() + 3 * max(eng.species_table.radius)
+        new = np.array([[0.0, 0.0, top + 2.5 * k * max(eng.species_table.radius)] for k in range(len(ids))])
+        eng.relocate(ids, new)
+
+    engine.run(0.3, on_outlet=reinsert)
+    assert engine.n == 300
+    c = engine.contacts()
+    assert np.all(engine.positions[:, 2] > engine.outlet_z)
+    # each spring is stored twice, as two exact mirror images
+    a = engine._arrays
+    for row in range(300):
+        for h in range(a.hist_count[row]):
+            partner = a.hist_partner[row, h]
+            mirror = [g for g in range(a.hist_count[partner]) if a.hist_partner[partner, g] == row]
+            assert len(mirror) == 1
+            np.testing.assert_array_equal(a.hist_xi[partner, mirror[0]], -a.hist_xi[row, h])
+    assert len(c.pairs) > 0
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    (dict(positions=[[0, 0, np.nan]], radii=[0.01]), "nan"),
+    (dict(positions=[[0, 0]], radii=[0.01]), "shape"),
+    (dict(positions=[[0, 0, 0]], radii=[-0.01]), "-0.01"),
+    (dict(positions=[[0, 0, 0]], species=[3], species_table=sf.SpeciesTable((0.01,))), "index 3"),
+    (dict(positions=[[0, 0, 0]], radii=[0.02], species_table=sf.SpeciesTable((0.01,))), "0.02"),
+    (dict(positions=[[0, 0, 0]], radii=[0.01], dt=1.0), "dt = 1"),
+    (dict(positions=[[0, 0, 0]], radii=[0.01], skin=0.0), "skin = 0.0"),
+    (dict(positions=[[0, 0, 0]], radii=[0.01], velocities=[[0, 0]]), "velocities"),
+])
+def test_bad_input_is_refused_with_the_offending_value(kwargs, message):
+    with pytest.raises(ValueError, match=message) as err:
+        sf.Engine(**kwargs)
+    assert "\n" not in str(err.value)
+
+
+@pytest.mark.parametrize("make, message", [
+    (lambda: sf.Silo(cylinder_radius=0.1, orifice_radius=0.2), "orifice_radius = 0.2"),
+    (lambda: sf.Silo(cylinder_radius=-1.0), "cylinder_radius = -1.0"),
+    (lambda: sf.Material(restitution=1.5), "restitution = 1.5"),
+    (lambda: sf.Material(friction=-0.1), "friction = -0.1"),
+    (lambda: sf.SpeciesTable((0.01, 0.0)), "0.0"),
+])
+def test_bad_parameters_are_refused(make, message):
+    with pytest.raises(ValueError, match=message):
+        make()
+
+
+def test_warns_for_a_coarse_time_step():
+    probe = sf.Engine([[0, 0, 0]], radii=[0.01], material=sf.Material(youngs_modulus=1e8))
+    t_c = probe.table.collision_time()
+    with pytest.warns(UserWarning, match="t_c/20"):
+        sf.Engine([[0, 0, 0]], radii=[0.01], material=sf.Material(youngs_modulus=1e8), dt=t_c / 10)
+    with pytest.raises(ValueError, match="t_c/5"):
+        sf.Engine([[0, 0, 0]], radii=[0.01], material=sf.Material(youngs_modulus=1e8), dt=t_c / 2)
+    with pytest.warns(UserWarning):
+        sf.Engine([[0, 0, 0]], radii=[0.01], material=sf.Material(youngs_modulus=1e8), dt=t_c / 2, force_dt=True)
+
+
+def test_removing_unknown_ids_is_refused(rng):
+    engine = settling_silo(rng, n=50)
+    with pytest.raises(ValueError, match="id 50"):
+        engine.remove([50])
+    engine.remove([3])
+    with pytest.raises(ValueError, match="id 3"):
+        engine.remove([3])
+
+
+def test_arrays_are_returned_in_id_order(rng):
+    species = sf.SpeciesTable.paper()
+    pos, radii = dense_random_packing(200, np.zeros(3), species.radius, rng, fraction=1.2)
+    engine = sf.Engine(pos, radii=radii, species_table=species, material=sf.Material(youngs_modulus=1e8),
+                       gravity=(0, 0, 0))
+    assert engine._arrays.ids[:200].tolist() != list(range(200))  # internally sorted by cell
+    np.testing.assert_array_equal(engine.positions, pos)
+    np.testing.assert_array_equal(engine.radii, radii)
