@@ -16,6 +16,10 @@ Each particle sums its own contacts from a full neighbour list (every pair in bo
 there are no atomics: the two views of a pair are exact mirror images (every operation is
 negated exactly), which conserves momentum to rounding, and the result does not depend on the
 number of threads.
+
+The public kernels take the state and parameter tuples and hand plain arrays to parallel
+kernels (``_*_loop``): inside a parallel loop Numba reference-counts every array taken from a
+tuple attribute (atomic, slow) and drops stores made through one.
 """
 
 from __future__ import annotations
@@ -23,13 +27,18 @@ from __future__ import annotations
 import math
 
 import numba
+import numpy as np
 from numba import prange
 
 from ..geometry import silo as _silo
 from ..physics import contact as _contact
 from ..physics import rotation as _rotation
 
-_jit = numba.njit(cache=True)
+# error_model="numpy": no zero-division checks (branches) in the hot loops; a division by zero
+# cannot happen where the kernels divide (d > 0 for touching pairs).
+_jit = numba.njit(cache=True, error_model="numpy")
+_inline = numba.njit(cache=True, error_model="numpy", inline="always")
+_parallel = numba.njit(cache=True, error_model="numpy", parallel=True)
 contact_kinematics = _jit(_contact.contact_kinematics)
 contact_force = _jit(_contact.contact_force)
 advance_quaternion = _jit(_rotation.advance_quaternion)
@@ -38,21 +47,25 @@ plate_contact = _jit(_silo.plate_contact)
 
 # Status codes of :func:`advance`.
 DONE = 0
-OUTLET = 1             # step completed, some particles are below the outlet
+OUTLET = 1              # step completed, some particles are below the outlet
 NEIGHBOUR_OVERFLOW = 2  # stopped after the drift: grow the neighbour list, rebuild, finish the step
 HISTORY_OVERFLOW = 3    # stopped after the forces: grow the history, repair flagged rows, kick
 
+# Rows of the law tables (Params.pair_law (5, S, S) and Params.wall_law (5, 2, S)).
+K_N, GAMMA_N, K_T, GAMMA_T, MU = range(5)
 
-@numba.njit(cache=True, inline="always")
-def _pair(st, p, i, j, vi0, vi1, vi2, wi0, wi1, wi2, vj0, vj1, vj2, wj0, wj1, wj2, xi0, xi1, xi2, spring_dt):
-    """Contact of slots i and j (touching assumed checked): overlap, normal, arm, forces, spring."""
-    si = st.species[i]
-    sj = st.species[j]
-    ri = p.radius[si]
-    rj = p.radius[sj]
-    dx = st.pos[i, 0] - st.pos[j, 0]
-    dy = st.pos[i, 1] - st.pos[j, 1]
-    dz = st.pos[i, 2] - st.pos[j, 2]
+
+@_inline
+def _pair(pos, species, radius, law, i, j, vi0, vi1, vi2, wi0, wi1, wi2, vj0, vj1, vj2, wj0, wj1, wj2,
+          xi0, xi1, xi2, spring_dt, clamp):
+    """Contact of slots i and j (touching already checked): overlap, arm of i, contact_force tuple."""
+    si = species[i]
+    sj = species[j]
+    ri = radius[si]
+    rj = radius[sj]
+    dx = pos[i, 0] - pos[j, 0]
+    dy = pos[i, 1] - pos[j, 1]
+    dz = pos[i, 2] - pos[j, 2]
     d = math.sqrt(dx * dx + dy * dy + dz * dz)
     overlap = ri + rj - d
     nx = dx / d
@@ -60,32 +73,58 @@ def _pair(st, p, i, j, vi0, vi1, vi2, wi0, wi1, wi2, vj0, vj1, vj2, wj0, wj1, wj
     nz = dz / d
     ax, ay, az, ux, uy, uz = contact_kinematics(nx, ny, nz, overlap, ri, rj, vi0, vi1, vi2, wi0, wi1, wi2,
                                                 vj0, vj1, vj2, wj0, wj1, wj2)
-    f = contact_force(nx, ny, nz, overlap, ux, uy, uz, xi0, xi1, xi2, p.k_n[si, sj], p.gamma_n[si, sj],
-                      p.k_t[si, sj], p.gamma_t[si, sj], p.mu[si, sj], spring_dt, p.clamp_normal)
-    return overlap, nx, ny, nz, ax, ay, az, f
+    f = contact_force(nx, ny, nz, overlap, ux, uy, uz, xi0, xi1, xi2, law[K_N, si, sj], law[GAMMA_N, si, sj],
+                      law[K_T, si, sj], law[GAMMA_T, si, sj], law[MU, si, sj], spring_dt, clamp)
+    return overlap, ax, ay, az, f
 
 
-@numba.njit(cache=True, inline="always")
-def _wall_geometry(p, wall, x, y, z, r):
+@_inline
+def _wall_geometry(wall, x, y, z, r, has_cylinder, cylinder_radius, has_plate, orifice_radius):
     if wall == 0:
-        if p.has_cylinder:
-            return cylinder_contact(x, y, z, r, p.cylinder_radius)
-    elif p.has_plate:
-        return plate_contact(x, y, z, r, p.orifice_radius)
+        if has_cylinder:
+            return cylinder_contact(x, y, z, r, cylinder_radius)
+    elif has_plate:
+        return plate_contact(x, y, z, r, orifice_radius)
     return -1.0, 0.0, 0.0, 0.0
 
 
-@numba.njit(cache=True, inline="always")
-def _wall(p, wall, s, r, overlap, nx, ny, nz, v0, v1, v2, w0, w1, w2, xi0, xi1, xi2, spring_dt):
+@_inline
+def _wall(law, wall, s, r, overlap, nx, ny, nz, v0, v1, v2, w0, w1, w2, xi0, xi1, xi2, spring_dt, clamp):
     ax, ay, az, ux, uy, uz = contact_kinematics(nx, ny, nz, overlap, r, 0.0, v0, v1, v2, w0, w1, w2,
                                                 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-    f = contact_force(nx, ny, nz, overlap, ux, uy, uz, xi0, xi1, xi2, p.wall_k_n[wall, s],
-                      p.wall_gamma_n[wall, s], p.wall_k_t[wall, s], p.wall_gamma_t[wall, s],
-                      p.wall_mu[wall, s], spring_dt, p.clamp_normal)
+    f = contact_force(nx, ny, nz, overlap, ux, uy, uz, xi0, xi1, xi2, law[K_N, wall, s], law[GAMMA_N, wall, s],
+                      law[K_T, wall, s], law[GAMMA_T, wall, s], law[MU, wall, s], spring_dt, clamp)
     return ax, ay, az, f
 
 
-@numba.njit(parallel=True, cache=True)
+@_parallel
+def _kick_drift_loop(pos, vel, omega, quat, force, torque, pos_ref, species, inv_mass, inv_inertia, n,
+                     half_kicks, dt, outlet_z):
+    max_disp2 = 0.0
+    below = 0
+    for i in prange(n):
+        s = species[i]
+        a = 0.5 * dt * inv_mass[s]
+        b = 0.5 * dt * inv_inertia[s]
+        for d in range(3):
+            for _ in range(half_kicks):
+                vel[i, d] += a * force[i, d]
+                omega[i, d] += b * torque[i, d]
+            pos[i, d] += dt * vel[i, d]
+        q = advance_quaternion(quat[i, 0], quat[i, 1], quat[i, 2], quat[i, 3],
+                               omega[i, 0], omega[i, 1], omega[i, 2], dt)
+        for d in range(4):
+            quat[i, d] = q[d]
+        dx = pos[i, 0] - pos_ref[i, 0]
+        dy = pos[i, 1] - pos_ref[i, 1]
+        dz = pos[i, 2] - pos_ref[i, 2]
+        max_disp2 = max(max_disp2, dx * dx + dy * dy + dz * dz)
+        if pos[i, 2] < outlet_z:
+            below += 1
+    return max_disp2, below
+
+
+@_jit
 def kick_drift(st, p, n, half_kicks):
     """``half_kicks`` times v += ½Δt F/m and ω += ½Δt T/I, then drift x and q by Δt.
 
@@ -93,97 +132,68 @@ def kick_drift(st, p, n, half_kicks):
     additions, so a run split into several calls is bitwise the same as one long call.
     Returns (largest squared displacement since the last build, number of centres below the outlet).
     """
-    # Arrays written inside prange are bound to locals: Numba drops stores made through a tuple
-    # attribute (st.x[i] = ...) inside a parallel loop.
-    pos, vel, omega, quat = st.pos, st.vel, st.omega, st.quat
-    dt = p.dt
-    max_disp2 = 0.0
-    below = 0
+    return _kick_drift_loop(st.pos, st.vel, st.omega, st.quat, st.force, st.torque, st.pos_ref, st.species,
+                            p.inv_mass, p.inv_inertia, n, half_kicks, p.dt, p.outlet_z)
+
+
+@_parallel
+def _half_kick_loop(vel, omega, force, torque, species, inv_mass, inv_inertia, n, dt):
     for i in prange(n):
-        s = st.species[i]
-        a = 0.5 * dt * p.inv_mass[s]
-        b = 0.5 * dt * p.inv_inertia[s]
+        s = species[i]
+        a = 0.5 * dt * inv_mass[s]
+        b = 0.5 * dt * inv_inertia[s]
         for d in range(3):
-            for _ in range(half_kicks):
-                vel[i, d] += a * st.force[i, d]
-                omega[i, d] += b * st.torque[i, d]
-            pos[i, d] += dt * vel[i, d]
-        q = advance_quaternion(quat[i, 0], quat[i, 1], quat[i, 2], quat[i, 3],
-                               omega[i, 0], omega[i, 1], omega[i, 2], dt)
-        for d in range(4):
-            quat[i, d] = q[d]
-        dx = pos[i, 0] - st.pos_ref[i, 0]
-        dy = pos[i, 1] - st.pos_ref[i, 1]
-        dz = pos[i, 2] - st.pos_ref[i, 2]
-        max_disp2 = max(max_disp2, dx * dx + dy * dy + dz * dz)
-        if pos[i, 2] < p.outlet_z:
-            below += 1
-    return max_disp2, below
+            vel[i, d] += a * force[i, d]
+            omega[i, d] += b * torque[i, d]
 
 
-@numba.njit(parallel=True, cache=True)
+@_jit
 def half_kick(st, p, n):
     """v += ½Δt F/m, ω += ½Δt T/I (the second half of a step)."""
-    vel, omega = st.vel, st.omega
-    for i in prange(n):
-        s = st.species[i]
-        a = 0.5 * p.dt * p.inv_mass[s]
-        b = 0.5 * p.dt * p.inv_inertia[s]
-        for d in range(3):
-            vel[i, d] += a * st.force[i, d]
-            omega[i, d] += b * st.torque[i, d]
+    _half_kick_loop(st.vel, st.omega, st.force, st.torque, st.species, p.inv_mass, p.inv_inertia, n, p.dt)
 
 
-@numba.njit(parallel=True, cache=True)
-def compute_forces(st, p, n, update_history, only_flagged):
-    """Total force and torque on every particle from its contacts, walls and gravity.
-
-    With ``update_history`` the tangential springs are advanced by Δt and stored; contacts that
-    opened lose their spring. A history row that does not fit is not written at all and its slot
-    is flagged in ``row_overflow``; after growing the history, calling again with
-    ``only_flagged`` recomputes exactly those rows (their springs are still the old ones).
-    Returns the number of rows that did not fit.
-    """
-    force, torque, row_overflow = st.force, st.torque, st.row_overflow
-    hist_partner, hist_xi, hist_count, wall_xi = st.hist_partner, st.hist_xi, st.hist_count, st.wall_xi
-    thread_partner, thread_xi = st.thread_partner, st.thread_xi
+@_parallel
+def _forces_loop(pos, vel, omega, species, ids, force, torque, nbr, nbr_count, hist_partner, hist_xi,
+                 hist_count, wall_xi, row_overflow, thread_partner, thread_xi, radius, mass, pair_law, wall_law,
+                 gx, gy, gz, spring_dt, clamp, has_cylinder, cylinder_radius, has_plate, orifice_radius,
+                 n, update_history, only_flagged):
     hist_cap = hist_partner.shape[1]
-    spring_dt = p.dt if update_history else 0.0
     overflow = 0
     for i in prange(n):
         if only_flagged and row_overflow[i] == 0:
             continue
         tid = numba.get_thread_id()
-        row = st.ids[i]
-        si = st.species[i]
-        ri = p.radius[si]
-        mi = p.mass[si]
-        xi_ = st.pos[i, 0]
-        yi_ = st.pos[i, 1]
-        zi_ = st.pos[i, 2]
-        vi0 = st.vel[i, 0]
-        vi1 = st.vel[i, 1]
-        vi2 = st.vel[i, 2]
-        wi0 = st.omega[i, 0]
-        wi1 = st.omega[i, 1]
-        wi2 = st.omega[i, 2]
-        fx = mi * p.gx
-        fy = mi * p.gy
-        fz = mi * p.gz
+        row = ids[i]
+        si = species[i]
+        ri = radius[si]
+        mi = mass[si]
+        x0 = pos[i, 0]
+        x1 = pos[i, 1]
+        x2 = pos[i, 2]
+        vi0 = vel[i, 0]
+        vi1 = vel[i, 1]
+        vi2 = vel[i, 2]
+        wi0 = omega[i, 0]
+        wi1 = omega[i, 1]
+        wi2 = omega[i, 2]
+        fx = mi * gx
+        fy = mi * gy
+        fz = mi * gz
         tx = 0.0
         ty = 0.0
         tz = 0.0
         n_hist = hist_count[row]
         n_new = 0
-        for k in range(st.nbr_count[i]):
-            j = st.nbr[i, k]
-            rs = ri + p.radius[st.species[j]]
-            dx = xi_ - st.pos[j, 0]
-            dy = yi_ - st.pos[j, 1]
-            dz = zi_ - st.pos[j, 2]
+        for k in range(nbr_count[i]):
+            j = nbr[i, k]
+            rs = ri + radius[species[j]]
+            dx = x0 - pos[j, 0]
+            dy = x1 - pos[j, 1]
+            dz = x2 - pos[j, 2]
             if dx * dx + dy * dy + dz * dz >= rs * rs:
                 continue
-            partner = st.ids[j]
+            partner = ids[j]
             s0 = 0.0
             s1 = 0.0
             s2 = 0.0
@@ -193,10 +203,9 @@ def compute_forces(st, p, n, update_history, only_flagged):
                     s1 = hist_xi[row, h, 1]
                     s2 = hist_xi[row, h, 2]
                     break
-            _, _, _, _, ax, ay, az, f = _pair(st, p, i, j, vi0, vi1, vi2, wi0, wi1, wi2,
-                                              st.vel[j, 0], st.vel[j, 1], st.vel[j, 2],
-                                              st.omega[j, 0], st.omega[j, 1], st.omega[j, 2],
-                                              s0, s1, s2, spring_dt)
+            _, ax, ay, az, f = _pair(pos, species, radius, pair_law, i, j, vi0, vi1, vi2, wi0, wi1, wi2,
+                                     vel[j, 0], vel[j, 1], vel[j, 2], omega[j, 0], omega[j, 1], omega[j, 2],
+                                     s0, s1, s2, spring_dt, clamp)
             fx += f[0]
             fy += f[1]
             fz += f[2]
@@ -209,7 +218,7 @@ def compute_forces(st, p, n, update_history, only_flagged):
             thread_xi[tid, n_new, 2] = f[8]
             n_new += 1
 
-        # Walls: a fixed spring slot per wall; ξ = 0 when not touching.
+        # Walls: one spring slot per wall, 0 when not touching; written only if the row fits.
         c0 = 0.0
         c1 = 0.0
         c2 = 0.0
@@ -217,11 +226,12 @@ def compute_forces(st, p, n, update_history, only_flagged):
         p1 = 0.0
         p2 = 0.0
         for wall in range(2):
-            overlap, nx, ny, nz = _wall_geometry(p, wall, xi_, yi_, zi_, ri)
+            overlap, nx, ny, nz = _wall_geometry(wall, x0, x1, x2, ri, has_cylinder, cylinder_radius,
+                                                 has_plate, orifice_radius)
             if overlap > 0.0:
-                ax, ay, az, f = _wall(p, wall, si, ri, overlap, nx, ny, nz, vi0, vi1, vi2, wi0, wi1, wi2,
-                                      wall_xi[row, wall, 0], wall_xi[row, wall, 1],
-                                      wall_xi[row, wall, 2], spring_dt)
+                ax, ay, az, f = _wall(wall_law, wall, si, ri, overlap, nx, ny, nz, vi0, vi1, vi2, wi0, wi1, wi2,
+                                      wall_xi[row, wall, 0], wall_xi[row, wall, 1], wall_xi[row, wall, 2],
+                                      spring_dt, clamp)
                 fx += f[0]
                 fy += f[1]
                 fz += f[2]
@@ -260,7 +270,25 @@ def compute_forces(st, p, n, update_history, only_flagged):
     return overflow
 
 
-@numba.njit(parallel=True, cache=True)
+@_jit
+def compute_forces(st, p, n, update_history, only_flagged):
+    """Total force and torque on every particle from its contacts, walls and gravity.
+
+    With ``update_history`` the tangential springs are advanced by Δt and stored; contacts that
+    opened lose their spring. A history row that does not fit is not written at all and its slot
+    is flagged in ``row_overflow``; after growing the history, calling again with
+    ``only_flagged`` recomputes exactly those rows (their springs are still the old ones).
+    Returns the number of rows that did not fit.
+    """
+    spring_dt = p.dt if update_history else 0.0
+    return _forces_loop(st.pos, st.vel, st.omega, st.species, st.ids, st.force, st.torque, st.nbr, st.nbr_count,
+                        st.hist_partner, st.hist_xi, st.hist_count, st.wall_xi, st.row_overflow,
+                        st.thread_partner, st.thread_xi, p.radius, p.mass, p.pair_law, p.wall_law,
+                        p.gx, p.gy, p.gz, spring_dt, p.clamp_normal, p.has_cylinder,
+                        p.cylinder_radius, p.has_plate, p.orifice_radius, n, update_history, only_flagged)
+
+
+@_parallel
 def _gather_rows(a, order, buf, n):
     """a[k] ← a[order[k]] for k < n, through ``buf`` (at least as wide as a)."""
     width = a.shape[1]
@@ -272,7 +300,7 @@ def _gather_rows(a, order, buf, n):
             a[k, d] = buf[k, d]
 
 
-@numba.njit(parallel=True, cache=True)
+@_parallel
 def _gather(a, order, buf, n):
     """a[k] ← a[order[k]] for k < n, through ``buf``."""
     for k in prange(n):
@@ -281,7 +309,7 @@ def _gather(a, order, buf, n):
         a[k] = buf[k]
 
 
-@numba.njit(cache=True)
+@_jit
 def permute(st, n):
     """Reorder the first n particle slots so that slot k receives old slot ``order[k]``."""
     for a in (st.pos, st.vel, st.omega, st.force, st.torque, st.quat):
@@ -290,15 +318,8 @@ def permute(st, n):
         _gather(a, st.order, st.scratch_i, n)
 
 
-@numba.njit(parallel=True, cache=True)
-def rebuild(st, p, n):
-    """Sort the particles by cell and rebuild the neighbour list.
-
-    Cells are cubes of edge ≥ 2 r_max + skin over the particles' bounding box, numbered with x
-    fastest; a counting sort puts each cell's particles in consecutive slots. A pair (i, j) is a
-    neighbour when |x_i − x_j| < r_i + r_j + skin. Returns the largest neighbour count; when it
-    exceeds the capacity the list is incomplete and must be rebuilt after growing it.
-    """
+@_parallel
+def _bounds_loop(pos, n, lo_out):
     lo0 = math.inf
     lo1 = math.inf
     lo2 = math.inf
@@ -306,59 +327,42 @@ def rebuild(st, p, n):
     hi1 = -math.inf
     hi2 = -math.inf
     for i in prange(n):
-        lo0 = min(lo0, st.pos[i, 0])
-        lo1 = min(lo1, st.pos[i, 1])
-        lo2 = min(lo2, st.pos[i, 2])
-        hi0 = max(hi0, st.pos[i, 0])
-        hi1 = max(hi1, st.pos[i, 1])
-        hi2 = max(hi2, st.pos[i, 2])
-    max_cells = st.cell_fill.shape[0]
-    h = p.cell_size
-    while True:
-        nx = int((hi0 - lo0) / h) + 1
-        ny = int((hi1 - lo1) / h) + 1
-        nz = int((hi2 - lo2) / h) + 1
-        if nx * ny * nz <= max_cells:
-            break
-        h *= 1.25  # a far outlier: coarser cells instead of a bigger table
-    n_cells = nx * ny * nz
-    inv_h = 1.0 / h
-    cell_of, nbr, nbr_count, pos_ref = st.cell_of, st.nbr, st.nbr_count, st.pos_ref
+        lo0 = min(lo0, pos[i, 0])
+        lo1 = min(lo1, pos[i, 1])
+        lo2 = min(lo2, pos[i, 2])
+        hi0 = max(hi0, pos[i, 0])
+        hi1 = max(hi1, pos[i, 1])
+        hi2 = max(hi2, pos[i, 2])
+    lo_out[0] = lo0
+    lo_out[1] = lo1
+    lo_out[2] = lo2
+    lo_out[3] = hi0
+    lo_out[4] = hi1
+    lo_out[5] = hi2
+
+
+@_parallel
+def _cell_loop(pos, cell_of, n, lo0, lo1, lo2, inv_h, nx, ny, nz):
     for i in prange(n):
-        cx = min(int((st.pos[i, 0] - lo0) * inv_h), nx - 1)
-        cy = min(int((st.pos[i, 1] - lo1) * inv_h), ny - 1)
-        cz = min(int((st.pos[i, 2] - lo2) * inv_h), nz - 1)
+        cx = min(int((pos[i, 0] - lo0) * inv_h), nx - 1)
+        cy = min(int((pos[i, 1] - lo1) * inv_h), ny - 1)
+        cz = min(int((pos[i, 2] - lo2) * inv_h), nz - 1)
         cell_of[i] = (cz * ny + cy) * nx + cx
 
-    # Counting sort by cell (serial, O(N + cells)).
-    start = st.cell_start
-    for c in range(n_cells + 1):
-        start[c] = 0
-    for i in range(n):
-        start[st.cell_of[i] + 1] += 1
-    for c in range(n_cells):
-        start[c + 1] += start[c]
-    fill = st.cell_fill
-    for c in range(n_cells):
-        fill[c] = start[c]
-    for i in range(n):
-        c = st.cell_of[i]
-        st.order[fill[c]] = i
-        fill[c] += 1
-    permute(st, n)
 
-    cap = st.nbr.shape[1]
-    skin = p.skin
+@_parallel
+def _neighbour_loop(pos, species, cell_of, start, nbr, nbr_count, pos_ref, radius, skin, n, nx, ny, nz):
+    cap = nbr.shape[1]
     most = 0
     for i in prange(n):
-        c = st.cell_of[i]
+        c = cell_of[i]
         cx = c % nx
         cy = (c // nx) % ny
         cz = c // (nx * ny)
-        ri = p.radius[st.species[i]] + skin
-        x0 = st.pos[i, 0]
-        x1 = st.pos[i, 1]
-        x2 = st.pos[i, 2]
+        ri = radius[species[i]] + skin
+        x0 = pos[i, 0]
+        x1 = pos[i, 1]
+        x2 = pos[i, 2]
         count = 0
         for gz in range(max(cz - 1, 0), min(cz + 2, nz)):
             for gy in range(max(cy - 1, 0), min(cy + 2, ny)):
@@ -369,10 +373,10 @@ def rebuild(st, p, n):
                 for j in range(first, last):
                     if j == i:
                         continue
-                    cut = ri + p.radius[st.species[j]]
-                    d0 = x0 - st.pos[j, 0]
-                    d1 = x1 - st.pos[j, 1]
-                    d2 = x2 - st.pos[j, 2]
+                    cut = ri + radius[species[j]]
+                    d0 = x0 - pos[j, 0]
+                    d1 = x1 - pos[j, 1]
+                    d2 = x2 - pos[j, 2]
                     if d0 * d0 + d1 * d1 + d2 * d2 < cut * cut:
                         if count < cap:
                             nbr[i, count] = j
@@ -380,11 +384,57 @@ def rebuild(st, p, n):
         nbr_count[i] = min(count, cap)
         most = max(most, count)
         for d in range(3):
-            pos_ref[i, d] = st.pos[i, d]
+            pos_ref[i, d] = pos[i, d]
     return most
 
 
-@numba.njit(cache=True)
+@_jit
+def rebuild(st, p, n):
+    """Sort the particles by cell and rebuild the neighbour list.
+
+    Cells are cubes of edge ≥ 2 r_max + skin over the particles' bounding box, numbered with x
+    fastest; a counting sort puts each cell's particles in consecutive slots. A pair (i, j) is a
+    neighbour when |x_i − x_j| < r_i + r_j + skin. Returns the largest neighbour count; when it
+    exceeds the capacity the list is incomplete and must be rebuilt after growing it.
+    """
+    box = np.empty(6)
+    _bounds_loop(st.pos, n, box)
+    lo0, lo1, lo2, hi0, hi1, hi2 = box[0], box[1], box[2], box[3], box[4], box[5]
+    max_cells = st.cell_fill.shape[0]
+    h = p.cell_size
+    while True:
+        nx = int((hi0 - lo0) / h) + 1
+        ny = int((hi1 - lo1) / h) + 1
+        nz = int((hi2 - lo2) / h) + 1
+        if nx * ny * nz <= max_cells:
+            break
+        h *= 1.25  # a far outlier: coarser cells instead of a bigger table
+    n_cells = nx * ny * nz
+    _cell_loop(st.pos, st.cell_of, n, lo0, lo1, lo2, 1.0 / h, nx, ny, nz)
+
+    # Counting sort by cell (serial, O(N + cells)); stable, so a sorted state stays as it is.
+    start = st.cell_start
+    fill = st.cell_fill
+    cell_of = st.cell_of
+    order = st.order
+    for c in range(n_cells + 1):
+        start[c] = 0
+    for i in range(n):
+        start[cell_of[i] + 1] += 1
+    for c in range(n_cells):
+        start[c + 1] += start[c]
+    for c in range(n_cells):
+        fill[c] = start[c]
+    for i in range(n):
+        c = cell_of[i]
+        order[fill[c]] = i
+        fill[c] += 1
+    permute(st, n)
+    return _neighbour_loop(st.pos, st.species, st.cell_of, start, st.nbr, st.nbr_count, st.pos_ref, p.radius,
+                           p.skin, n, nx, ny, nz)
+
+
+@_jit
 def advance(st, p, n, n_steps, force_rebuild):
     """Run up to ``n_steps`` time steps. Returns (status, steps completed, rebuilds).
 
@@ -411,7 +461,7 @@ def advance(st, p, n, n_steps, force_rebuild):
     return DONE, n_steps, rebuilds
 
 
-@numba.njit(cache=True)
+@_jit
 def count_contacts(st, p, n):
     """Number of touching particle pairs (each once) and of wall contacts."""
     pairs = 0
@@ -429,12 +479,13 @@ def count_contacts(st, p, n):
             if d2 < rs * rs:
                 pairs += 1
         for wall in range(2):
-            if _wall_geometry(p, wall, st.pos[i, 0], st.pos[i, 1], st.pos[i, 2], ri)[0] > 0.0:
+            if _wall_geometry(wall, st.pos[i, 0], st.pos[i, 1], st.pos[i, 2], ri, p.has_cylinder, p.cylinder_radius,
+                              p.has_plate, p.orifice_radius)[0] > 0.0:
                 walls += 1
     return pairs, walls
 
 
-@numba.njit(cache=True)
+@_jit
 def _half_step_velocity(st, p, i, back):
     """v_{n+½} and ω_{n+½} of slot i, recovered from the on-step values: v − ½Δt F/m (back = ½)."""
     s = st.species[i]
@@ -445,14 +496,15 @@ def _half_step_velocity(st, p, i, back):
             st.omega[i, 2] - b * st.torque[i, 2])
 
 
-@numba.njit(cache=True)
+@_jit
 def fill_contacts(st, p, n, back, pair_ids, pair_force, pair_point, pair_overlap, pair_spring,
                   wall_ids, wall_force, wall_point, wall_overlap, wall_spring):
     """The contact list at the last force evaluation (the springs as stored, not advanced).
 
     Pairs once each with id_i < id_j: (id_i, id_j), force on i, contact point, overlap, spring
-    (i's view). Walls: (id, wall), force on the particle, contact point, overlap, spring. The forces are re-evaluated with
-    the half-step velocities that produced them.
+    (i's view). Walls: (id, wall), force on the particle, contact point, overlap, spring. The
+    forces are re-evaluated with the velocities that produced them: v − back Δt F/m (back = ½
+    after a step, 0 after a set-up evaluation that used the on-step velocities).
     """
     kp = 0
     kw = 0
@@ -481,8 +533,9 @@ def fill_contacts(st, p, n, back, pair_ids, pair_force, pair_point, pair_overlap
                     s1 = st.hist_xi[row, h, 1]
                     s2 = st.hist_xi[row, h, 2]
             vj = _half_step_velocity(st, p, j, back)
-            overlap, _, _, _, ax, ay, az, f = _pair(st, p, i, j, vi[0], vi[1], vi[2], vi[3], vi[4], vi[5],
-                                                    vj[0], vj[1], vj[2], vj[3], vj[4], vj[5], s0, s1, s2, 0.0)
+            overlap, ax, ay, az, f = _pair(st.pos, st.species, p.radius, p.pair_law, i, j,
+                                           vi[0], vi[1], vi[2], vi[3], vi[4], vi[5],
+                                           vj[0], vj[1], vj[2], vj[3], vj[4], vj[5], s0, s1, s2, 0.0, p.clamp_normal)
             pair_ids[kp, 0] = row
             pair_ids[kp, 1] = partner
             for d in range(3):
@@ -496,25 +549,26 @@ def fill_contacts(st, p, n, back, pair_ids, pair_force, pair_point, pair_overlap
             pair_spring[kp, 2] = s2
             kp += 1
         for wall in range(2):
-            overlap, nx, ny, nz = _wall_geometry(p, wall, st.pos[i, 0], st.pos[i, 1], st.pos[i, 2], ri)
+            overlap, nx, ny, nz = _wall_geometry(wall, st.pos[i, 0], st.pos[i, 1], st.pos[i, 2], ri, p.has_cylinder,
+                                                 p.cylinder_radius, p.has_plate, p.orifice_radius)
             if overlap <= 0.0:
                 continue
-            ax, ay, az, f = _wall(p, wall, s, ri, overlap, nx, ny, nz, vi[0], vi[1], vi[2], vi[3], vi[4], vi[5],
-                                  st.wall_xi[row, wall, 0], st.wall_xi[row, wall, 1], st.wall_xi[row, wall, 2], 0.0)
+            ax, ay, az, f = _wall(p.wall_law, wall, s, ri, overlap, nx, ny, nz, vi[0], vi[1], vi[2], vi[3], vi[4],
+                                  vi[5], st.wall_xi[row, wall, 0], st.wall_xi[row, wall, 1], st.wall_xi[row, wall, 2],
+                                  0.0, p.clamp_normal)
             wall_ids[kw, 0] = row
             wall_ids[kw, 1] = wall
             for d in range(3):
                 wall_force[kw, d] = f[d]
+                wall_spring[kw, d] = st.wall_xi[row, wall, d]
             wall_point[kw, 0] = st.pos[i, 0] + ax
             wall_point[kw, 1] = st.pos[i, 1] + ay
             wall_point[kw, 2] = st.pos[i, 2] + az
             wall_overlap[kw] = overlap
-            for d in range(3):
-                wall_spring[kw, d] = st.wall_xi[row, wall, d]
             kw += 1
 
 
-@numba.njit(cache=True)
+@_jit
 def forget_contacts(st, particle_ids):
     """Erase every spring of the given ids, and their partners' views of the same contacts."""
     for a in particle_ids:

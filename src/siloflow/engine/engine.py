@@ -136,10 +136,8 @@ class Engine:
         self._r_max = r_max
         self._base_params = dict(
             radius=species_table.radii, mass=species_table.mass, inv_mass=1.0 / species_table.mass,
-            inv_inertia=1.0 / species_table.inertia, k_n=self.table.k_n, gamma_n=self.table.gamma_n,
-            k_t=self.table.k_t, gamma_t=self.table.gamma_t, mu=self.table.mu, wall_k_n=self.table.wall_k_n,
-            wall_gamma_n=self.table.wall_gamma_n, wall_k_t=self.table.wall_k_t,
-            wall_gamma_t=self.table.wall_gamma_t, wall_mu=self.table.wall_mu, gx=g[0], gy=g[1], gz=g[2],
+            inv_inertia=1.0 / species_table.inertia, pair_law=self.table.pair_law, wall_law=self.table.wall_law,
+            gx=g[0], gy=g[1], gz=g[2],
             dt=float(dt), skin=skin, cell_size=2.0 * r_max + skin, clamp_normal=bool(material.clamp_normal))
         self._set_walls(self.walls)
 

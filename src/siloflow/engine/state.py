@@ -54,16 +54,8 @@ class Params(NamedTuple):
     mass: np.ndarray         # (S,) kg
     inv_mass: np.ndarray     # (S,) 1/kg
     inv_inertia: np.ndarray  # (S,) 1/(kg m^2)
-    k_n: np.ndarray          # (S, S) N/m
-    gamma_n: np.ndarray      # (S, S) kg/s
-    k_t: np.ndarray
-    gamma_t: np.ndarray
-    mu: np.ndarray
-    wall_k_n: np.ndarray     # (N_WALLS, S)
-    wall_gamma_n: np.ndarray
-    wall_k_t: np.ndarray
-    wall_gamma_t: np.ndarray
-    wall_mu: np.ndarray
+    pair_law: np.ndarray     # (5, S, S): k_n (N/m), γ_n (kg/s), k_t, γ_t, μ
+    wall_law: np.ndarray     # (5, N_WALLS, S): the same per wall and species
     gx: float
     gy: float
     gz: float

@@ -143,6 +143,17 @@ class ContactTable:
         m = self.species.mass
         return np.outer(m, m) / np.add.outer(m, m)
 
+    @property
+    def pair_law(self) -> np.ndarray:
+        """(5, S, S) stack of k_n, γ_n, k_t, γ_t, μ (the layout the kernels read)."""
+        return np.ascontiguousarray(np.stack([self.k_n, self.gamma_n, self.k_t, self.gamma_t, self.mu]))
+
+    @property
+    def wall_law(self) -> np.ndarray:
+        """(5, walls, S) stack of the wall parameters."""
+        return np.ascontiguousarray(np.stack([self.wall_k_n, self.wall_gamma_n, self.wall_k_t, self.wall_gamma_t,
+                                              self.wall_mu]))
+
     def collision_time(self, include_walls: bool = True) -> float:
         """Smallest t_c = π √(m_eff / (2 k_n)) over all pairs (and walls), s (SPEC §3)."""
         t = collision_time(self.k_n, self.pair_mass).min()
