@@ -96,12 +96,12 @@ def test_relocated_particles_restart_at_rest_without_springs(rng):
     assert np.all(engine.positions[:, 2] > engine.outlet_z)
     # each spring is stored twice, as two exact mirror images
     a = engine._arrays
-    for row in range(300):
+    for row in range(engine.n):
         for h in range(a.hist_count[row]):
-            partner = a.hist_partner[row, h]
-            mirror = [g for g in range(a.hist_count[partner]) if a.hist_partner[partner, g] == row]
+            other = a.slot_of[a.hist_partner[row, h]]
+            mirror = [g for g in range(a.hist_count[other]) if a.hist_partner[other, g] == a.ids[row]]
             assert len(mirror) == 1
-            np.testing.assert_array_equal(a.hist_xi[partner, mirror[0]], -a.hist_xi[row, h])
+            np.testing.assert_array_equal(a.hist_xi[other, mirror[0]], -a.hist_xi[row, h])
     assert len(c.pairs) > 0
 
 

@@ -51,30 +51,25 @@ OUTLET = 1              # step completed, some particles are below the outlet
 NEIGHBOUR_OVERFLOW = 2  # stopped after the drift: grow the neighbour list, rebuild, finish the step
 HISTORY_OVERFLOW = 3    # stopped after the forces: grow the history, repair flagged rows, kick
 
-# Rows of the law tables (Params.pair_law (5, S, S) and Params.wall_law (5, 2, S)).
+# Columns of the law tables (Params.pair_law (S, S, 5) and Params.wall_law (2, S, 5)).
 K_N, GAMMA_N, K_T, GAMMA_T, MU = range(5)
 
 
 @_inline
-def _pair(pos, species, radius, law, i, j, vi0, vi1, vi2, wi0, wi1, wi2, vj0, vj1, vj2, wj0, wj1, wj2,
+def _pair(dx, dy, dz, d2, ri, rj, law, vi0, vi1, vi2, wi0, wi1, wi2, vj0, vj1, vj2, wj0, wj1, wj2,
           xi0, xi1, xi2, spring_dt, clamp):
-    """Contact of slots i and j (touching already checked): overlap, arm of i, contact_force tuple."""
-    si = species[i]
-    sj = species[j]
-    ri = radius[si]
-    rj = radius[sj]
-    dx = pos[i, 0] - pos[j, 0]
-    dy = pos[i, 1] - pos[j, 1]
-    dz = pos[i, 2] - pos[j, 2]
-    d = math.sqrt(dx * dx + dy * dy + dz * dz)
+    """Contact of i with j given x_i − x_j = (dx, dy, dz), d2 = |x_i − x_j|² < (r_i + r_j)² and the
+    pair's row of the law table. Returns the overlap, the arm of i and the contact_force tuple."""
+    d = math.sqrt(d2)
+    inv_d = 1.0 / d
+    nx = dx * inv_d
+    ny = dy * inv_d
+    nz = dz * inv_d
     overlap = ri + rj - d
-    nx = dx / d
-    ny = dy / d
-    nz = dz / d
     ax, ay, az, ux, uy, uz = contact_kinematics(nx, ny, nz, overlap, ri, rj, vi0, vi1, vi2, wi0, wi1, wi2,
                                                 vj0, vj1, vj2, wj0, wj1, wj2)
-    f = contact_force(nx, ny, nz, overlap, ux, uy, uz, xi0, xi1, xi2, law[K_N, si, sj], law[GAMMA_N, si, sj],
-                      law[K_T, si, sj], law[GAMMA_T, si, sj], law[MU, si, sj], spring_dt, clamp)
+    f = contact_force(nx, ny, nz, overlap, ux, uy, uz, xi0, xi1, xi2, law[K_N], law[GAMMA_N], law[K_T],
+                      law[GAMMA_T], law[MU], spring_dt, clamp)
     return overlap, ax, ay, az, f
 
 
@@ -92,8 +87,9 @@ def _wall_geometry(wall, x, y, z, r, has_cylinder, cylinder_radius, has_plate, o
 def _wall(law, wall, s, r, overlap, nx, ny, nz, v0, v1, v2, w0, w1, w2, xi0, xi1, xi2, spring_dt, clamp):
     ax, ay, az, ux, uy, uz = contact_kinematics(nx, ny, nz, overlap, r, 0.0, v0, v1, v2, w0, w1, w2,
                                                 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-    f = contact_force(nx, ny, nz, overlap, ux, uy, uz, xi0, xi1, xi2, law[K_N, wall, s], law[GAMMA_N, wall, s],
-                      law[K_T, wall, s], law[GAMMA_T, wall, s], law[MU, wall, s], spring_dt, clamp)
+    row = law[wall, s]
+    f = contact_force(nx, ny, nz, overlap, ux, uy, uz, xi0, xi1, xi2, row[K_N], row[GAMMA_N], row[K_T],
+                      row[GAMMA_T], row[MU], spring_dt, clamp)
     return ax, ay, az, f
 
 
@@ -164,7 +160,7 @@ def _forces_loop(pos, vel, omega, species, ids, force, torque, nbr, nbr_count, h
         if only_flagged and row_overflow[i] == 0:
             continue
         tid = numba.get_thread_id()
-        row = ids[i]
+        row = i
         si = species[i]
         ri = radius[si]
         mi = mass[si]
@@ -187,11 +183,14 @@ def _forces_loop(pos, vel, omega, species, ids, force, torque, nbr, nbr_count, h
         n_new = 0
         for k in range(nbr_count[i]):
             j = nbr[i, k]
-            rs = ri + radius[species[j]]
+            sj = species[j]
+            rj = radius[sj]
+            rs = ri + rj
             dx = x0 - pos[j, 0]
             dy = x1 - pos[j, 1]
             dz = x2 - pos[j, 2]
-            if dx * dx + dy * dy + dz * dz >= rs * rs:
+            d2 = dx * dx + dy * dy + dz * dz
+            if d2 >= rs * rs:
                 continue
             partner = ids[j]
             s0 = 0.0
@@ -203,7 +202,7 @@ def _forces_loop(pos, vel, omega, species, ids, force, torque, nbr, nbr_count, h
                     s1 = hist_xi[row, h, 1]
                     s2 = hist_xi[row, h, 2]
                     break
-            _, ax, ay, az, f = _pair(pos, species, radius, pair_law, i, j, vi0, vi1, vi2, wi0, wi1, wi2,
+            _, ax, ay, az, f = _pair(dx, dy, dz, d2, ri, rj, pair_law[si, sj], vi0, vi1, vi2, wi0, wi1, wi2,
                                      vel[j, 0], vel[j, 1], vel[j, 2], omega[j, 0], omega[j, 1], omega[j, 2],
                                      s0, s1, s2, spring_dt, clamp)
             fx += f[0]
@@ -310,12 +309,62 @@ def _gather(a, order, buf, n):
 
 
 @_jit
+def _permute_history(st, n):
+    """Move the history rows with their particles, in place, by following the permutation's cycles.
+
+    Serial, but it touches each row once and needs one row of scratch space, not a second copy.
+    """
+    order = st.order
+    done = st.row_overflow
+    cap = st.hist_partner.shape[1]
+    tmp_partner = np.empty(cap, np.int32)
+    tmp_xi = np.empty((cap, 3))
+    tmp_wall = np.empty((st.wall_xi.shape[1], 3))
+    for k in range(n):
+        done[k] = 0
+    for first in range(n):
+        if done[first] or order[first] == first:
+            done[first] = 1
+            continue
+        tmp_count = st.hist_count[first]
+        tmp_partner[:] = st.hist_partner[first]
+        tmp_xi[:] = st.hist_xi[first]
+        tmp_wall[:] = st.wall_xi[first]
+        k = first
+        while True:
+            done[k] = 1
+            src = order[k]
+            if src == first:
+                st.hist_count[k] = tmp_count
+                st.hist_partner[k] = tmp_partner
+                st.hist_xi[k] = tmp_xi
+                st.wall_xi[k] = tmp_wall
+                break
+            st.hist_count[k] = st.hist_count[src]
+            st.hist_partner[k] = st.hist_partner[src]
+            st.hist_xi[k] = st.hist_xi[src]
+            st.wall_xi[k] = st.wall_xi[src]
+            k = src
+    for k in range(n):
+        done[k] = 0
+
+
+@_parallel
+def _slots_loop(ids, slot_of, n):
+    for k in prange(n):
+        slot_of[ids[k]] = k
+
+
+@_jit
 def permute(st, n):
-    """Reorder the first n particle slots so that slot k receives old slot ``order[k]``."""
+    """Reorder the first n slots (particles and their history) so that slot k receives old slot
+    ``order[k]``; ``order[:n]`` must be a permutation of 0 … n−1."""
     for a in (st.pos, st.vel, st.omega, st.force, st.torque, st.quat):
         _gather_rows(a, st.order, st.scratch_f, n)
     for a in (st.species, st.ids, st.cell_of):
         _gather(a, st.order, st.scratch_i, n)
+    _permute_history(st, n)
+    _slots_loop(st.ids, st.slot_of, n)
 
 
 @_parallel
@@ -509,20 +558,23 @@ def fill_contacts(st, p, n, back, pair_ids, pair_force, pair_point, pair_overlap
     kp = 0
     kw = 0
     for i in range(n):
-        row = st.ids[i]
+        row = i
+        own = st.ids[i]
         s = st.species[i]
         ri = p.radius[s]
         vi = _half_step_velocity(st, p, i, back)
         for k in range(st.nbr_count[i]):
             j = st.nbr[i, k]
             partner = st.ids[j]
-            if partner < row:
+            if partner < own:
                 continue
-            rs = ri + p.radius[st.species[j]]
-            d2 = 0.0
-            for d in range(3):
-                d2 += (st.pos[i, d] - st.pos[j, d]) ** 2
-            if d2 >= rs * rs:
+            sj = st.species[j]
+            rj = p.radius[sj]
+            dx = st.pos[i, 0] - st.pos[j, 0]
+            dy = st.pos[i, 1] - st.pos[j, 1]
+            dz = st.pos[i, 2] - st.pos[j, 2]
+            d2 = dx * dx + dy * dy + dz * dz
+            if d2 >= (ri + rj) ** 2:
                 continue
             s0 = 0.0
             s1 = 0.0
@@ -533,10 +585,10 @@ def fill_contacts(st, p, n, back, pair_ids, pair_force, pair_point, pair_overlap
                     s1 = st.hist_xi[row, h, 1]
                     s2 = st.hist_xi[row, h, 2]
             vj = _half_step_velocity(st, p, j, back)
-            overlap, ax, ay, az, f = _pair(st.pos, st.species, p.radius, p.pair_law, i, j,
+            overlap, ax, ay, az, f = _pair(dx, dy, dz, d2, ri, rj, p.pair_law[s, sj],
                                            vi[0], vi[1], vi[2], vi[3], vi[4], vi[5],
                                            vj[0], vj[1], vj[2], vj[3], vj[4], vj[5], s0, s1, s2, 0.0, p.clamp_normal)
-            pair_ids[kp, 0] = row
+            pair_ids[kp, 0] = own
             pair_ids[kp, 1] = partner
             for d in range(3):
                 pair_force[kp, d] = f[d]
@@ -556,7 +608,7 @@ def fill_contacts(st, p, n, back, pair_ids, pair_force, pair_point, pair_overlap
             ax, ay, az, f = _wall(p.wall_law, wall, s, ri, overlap, nx, ny, nz, vi[0], vi[1], vi[2], vi[3], vi[4],
                                   vi[5], st.wall_xi[row, wall, 0], st.wall_xi[row, wall, 1], st.wall_xi[row, wall, 2],
                                   0.0, p.clamp_normal)
-            wall_ids[kw, 0] = row
+            wall_ids[kw, 0] = own
             wall_ids[kw, 1] = wall
             for d in range(3):
                 wall_force[kw, d] = f[d]
@@ -569,20 +621,22 @@ def fill_contacts(st, p, n, back, pair_ids, pair_force, pair_point, pair_overlap
 
 
 @_jit
-def forget_contacts(st, particle_ids):
-    """Erase every spring of the given ids, and their partners' views of the same contacts."""
-    for a in particle_ids:
+def forget_contacts(st, slots):
+    """Erase every spring of the particles in ``slots``, and their partners' views of the same
+    contacts (each contact is stored on both sides)."""
+    for a in slots:
+        own = st.ids[a]
         for h in range(st.hist_count[a]):
-            b = st.hist_partner[a, h]
+            b = st.slot_of[st.hist_partner[a, h]]
             w = 0
             for g in range(st.hist_count[b]):
-                if st.hist_partner[b, g] != a:
+                if st.hist_partner[b, g] != own:
                     st.hist_partner[b, w] = st.hist_partner[b, g]
                     for d in range(3):
                         st.hist_xi[b, w, d] = st.hist_xi[b, g, d]
                     w += 1
             st.hist_count[b] = w
         st.hist_count[a] = 0
-        for wall in range(2):
+        for wall in range(st.wall_xi.shape[1]):
             for d in range(3):
                 st.wall_xi[a, wall, d] = 0.0

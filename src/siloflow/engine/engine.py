@@ -159,6 +159,7 @@ class Engine:
             a.quat[:] = q / norm[:, None]
         a.species[:] = species
         a.ids[:] = np.arange(n, dtype=np.int32)
+        a.slot_of[:] = np.arange(n, dtype=np.int32)
         self._n = n
         self.time = 0.0
         self.steps = 0
@@ -276,8 +277,7 @@ class Engine:
     # ----------------------------------------------------------------- editing
     def _slots_of(self, ids) -> np.ndarray:
         ids = np.unique(np.asarray(ids, dtype=np.int64))
-        slot_of = np.full(self._arrays.hist_count.shape[0], -1, np.int64)
-        slot_of[self._arrays.ids[: self._n]] = np.arange(self._n)
+        slot_of = self._arrays.slot_of
         bad = ids[(ids < 0) | (ids >= slot_of.size)]
         if bad.size == 0:
             bad = ids[slot_of[ids] < 0]
@@ -291,13 +291,14 @@ class Engine:
         if slots.size == 0:
             return
         a = self._arrays
-        cpu.forget_contacts(a, a.ids[slots].astype(np.int32))
+        cpu.forget_contacts(a, slots)
         self.removed_mass += float(self.species_table.mass[a.species[slots]].sum())
         self.removed_count += slots.size
         keep = np.ones(self._n, bool)
         keep[slots] = False
-        a.order[: keep.sum()] = np.flatnonzero(keep)
+        a.order[: self._n] = np.r_[np.flatnonzero(keep), slots]  # the removed go last, then are cut off
         cpu.permute(a, self._n)
+        a.slot_of[a.ids[self._n - slots.size: self._n]] = -1
         self._n = int(keep.sum())
         if self._n:
             self._rebuild()
@@ -315,7 +316,7 @@ class Engine:
         vel = _as_vectors("velocities", None if velocities is None
                           else np.asarray(velocities, dtype=float).reshape(-1, 3)[order], slots.size, 3)
         a = self._arrays
-        cpu.forget_contacts(a, a.ids[slots].astype(np.int32))
+        cpu.forget_contacts(a, slots)
         a.pos[slots] = pos
         a.vel[slots] = vel
         a.omega[slots] = 0.0
@@ -400,7 +401,7 @@ class Engine:
         pos = self.positions
         g = np.array([self._params.gx, self._params.gy, self._params.gz])
         c = self.contacts()
-        species = np.empty(self._arrays.hist_count.shape[0], np.int64)
+        species = np.empty(self._arrays.slot_of.shape[0], np.int64)
         species[self.ids] = self.species
         k_pair = self.table.k_n[species[c.pairs[:, 0]], species[c.pairs[:, 1]]]
         k_wall = self.table.wall_k_n[c.wall_pairs[:, 1], species[c.wall_pairs[:, 0]]]

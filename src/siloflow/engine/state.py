@@ -2,8 +2,8 @@
 
 Arrays are grouped in named tuples so that compiled kernels take one argument per group.
 Particle arrays are stored in *sorted* order (re-sorted by cell at every neighbour-list build);
-``ids`` gives each slot's permanent particle id. Contact history is indexed by id, so the
-re-sort never moves it.
+``ids`` gives each slot's permanent particle id and ``slot_of`` the way back. Each slot's contact
+history row moves with the particle; partners are named by id, so a re-sort never rewrites them.
 """
 
 from __future__ import annotations
@@ -32,11 +32,12 @@ class Arrays(NamedTuple):
     scratch_f: np.ndarray    # (cap, 4) float64 permutation scratch
     scratch_i: np.ndarray    # (cap,) int32 permutation scratch
     row_overflow: np.ndarray  # (cap,) uint8, 1 where a history row did not fit
-    # contact history, indexed by particle id; each particle keeps its own view of a contact
-    hist_partner: np.ndarray  # (n_ids, hist_cap) int32 partner id
-    hist_xi: np.ndarray       # (n_ids, hist_cap, 3) tangential spring ξ (m)
-    hist_count: np.ndarray    # (n_ids,) int32
-    wall_xi: np.ndarray       # (n_ids, N_WALLS, 3) tangential spring with each wall (m)
+    slot_of: np.ndarray      # (n_ids,) int32 slot of each id, -1 once removed
+    # contact history per slot; each particle keeps its own view of a contact
+    hist_partner: np.ndarray  # (cap, hist_cap) int32 partner id
+    hist_xi: np.ndarray       # (cap, hist_cap, 3) tangential spring ξ (m)
+    hist_count: np.ndarray    # (cap,) int32
+    wall_xi: np.ndarray       # (cap, N_WALLS, 3) tangential spring with each wall (m)
     # neighbour list (full: each pair appears in both rows), sorted slots
     nbr: np.ndarray          # (cap, nbr_cap) int32
     nbr_count: np.ndarray    # (cap,) int32
@@ -54,8 +55,8 @@ class Params(NamedTuple):
     mass: np.ndarray         # (S,) kg
     inv_mass: np.ndarray     # (S,) 1/kg
     inv_inertia: np.ndarray  # (S,) 1/(kg m^2)
-    pair_law: np.ndarray     # (5, S, S): k_n (N/m), γ_n (kg/s), k_t, γ_t, μ
-    wall_law: np.ndarray     # (5, N_WALLS, S): the same per wall and species
+    pair_law: np.ndarray     # (S, S, 5): k_n (N/m), γ_n (kg/s), k_t, γ_t, μ
+    wall_law: np.ndarray     # (N_WALLS, S, 5): the same per wall and species
     gx: float
     gy: float
     gz: float
@@ -82,8 +83,9 @@ def allocate(capacity: int, n_ids: int, hist_cap: int, nbr_cap: int) -> Arrays:
         pos_ref=np.zeros((capacity, 3), f), species=np.zeros(capacity, i32), ids=np.zeros(capacity, i32),
         cell_of=np.zeros(capacity, i32), order=np.zeros(capacity, i32), scratch_f=np.zeros((capacity, 4), f),
         scratch_i=np.zeros(capacity, i32), row_overflow=np.zeros(capacity, np.uint8),
-        hist_partner=np.full((n_ids, hist_cap), -1, i32), hist_xi=np.zeros((n_ids, hist_cap, 3), f),
-        hist_count=np.zeros(n_ids, i32), wall_xi=np.zeros((n_ids, N_WALLS, 3), f),
+        slot_of=np.full(n_ids, -1, i32),
+        hist_partner=np.full((capacity, hist_cap), -1, i32), hist_xi=np.zeros((capacity, hist_cap, 3), f),
+        hist_count=np.zeros(capacity, i32), wall_xi=np.zeros((capacity, N_WALLS, 3), f),
         nbr=np.zeros((capacity, nbr_cap), i32), nbr_count=np.zeros(capacity, i32),
         cell_start=np.zeros(max_cells + 1, i32), cell_fill=np.zeros(max_cells, i32),
         thread_partner=np.zeros((threads, nbr_cap), i32), thread_xi=np.zeros((threads, nbr_cap, 3), f),
@@ -92,9 +94,9 @@ def allocate(capacity: int, n_ids: int, hist_cap: int, nbr_cap: int) -> Arrays:
 
 def grow_history(arrays: Arrays, hist_cap: int) -> Arrays:
     """A copy of ``arrays`` whose history rows hold ``hist_cap`` contacts (old entries kept)."""
-    n_ids, old = arrays.hist_partner.shape
-    partner = np.full((n_ids, hist_cap), -1, np.int32)
-    xi = np.zeros((n_ids, hist_cap, 3))
+    rows, old = arrays.hist_partner.shape
+    partner = np.full((rows, hist_cap), -1, np.int32)
+    xi = np.zeros((rows, hist_cap, 3))
     partner[:, :old] = arrays.hist_partner
     xi[:, :old] = arrays.hist_xi
     return arrays._replace(hist_partner=partner, hist_xi=xi)

@@ -145,14 +145,14 @@ class ContactTable:
 
     @property
     def pair_law(self) -> np.ndarray:
-        """(5, S, S) stack of k_n, γ_n, k_t, γ_t, μ (the layout the kernels read)."""
-        return np.ascontiguousarray(np.stack([self.k_n, self.gamma_n, self.k_t, self.gamma_t, self.mu]))
+        """(S, S, 5): k_n, γ_n, k_t, γ_t, μ of each pair side by side (the layout the kernels read)."""
+        return np.ascontiguousarray(np.stack([self.k_n, self.gamma_n, self.k_t, self.gamma_t, self.mu], axis=-1))
 
     @property
     def wall_law(self) -> np.ndarray:
-        """(5, walls, S) stack of the wall parameters."""
+        """(walls, S, 5): the same for each wall and species."""
         return np.ascontiguousarray(np.stack([self.wall_k_n, self.wall_gamma_n, self.wall_k_t, self.wall_gamma_t,
-                                              self.wall_mu]))
+                                              self.wall_mu], axis=-1))
 
     def collision_time(self, include_walls: bool = True) -> float:
         """Smallest t_c = π √(m_eff / (2 k_n)) over all pairs (and walls), s (SPEC §3)."""
