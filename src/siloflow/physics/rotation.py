@@ -10,13 +10,16 @@ def advance_quaternion(q0, q1, q2, q3, wx, wy, wz, dt):
     followed by renormalisation so that q stays a unit quaternion to rounding.
     Returns the new (q0, q1, q2, q3), q0 being the scalar part.
     """
-    w = math.sqrt(wx * wx + wy * wy + wz * wz)
-    half_angle = 0.5 * w * dt
-    c = math.cos(half_angle)
-    if w > 0.0:
-        s = math.sin(half_angle) / w
+    w2 = wx * wx + wy * wy + wz * wz
+    x2 = 0.25 * w2 * dt * dt  # (half angle)²
+    if x2 < 1e-4:
+        # Taylor series of cos x and sin(x)/x, exact to rounding for x < 1e-2 (next term < 1e-21).
+        c = 1.0 - x2 * (0.5 - x2 * (1.0 / 24.0 - x2 / 720.0))
+        s = 0.5 * dt * (1.0 - x2 * (1.0 / 6.0 - x2 * (1.0 / 120.0 - x2 / 5040.0)))
     else:
-        s = 0.5 * dt
+        w = math.sqrt(w2)
+        c = math.cos(0.5 * w * dt)
+        s = math.sin(0.5 * w * dt) / w
     r0 = c
     r1 = s * wx
     r2 = s * wy
