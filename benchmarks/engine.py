@@ -6,8 +6,10 @@ Then, for each thread count, it times the closed bed and the discharge and print
 per second (PSPS = Σ particles × steps / wall seconds, after warm-up, compilation excluded),
 neighbour rebuilds and memory.
 
-    python benchmarks/engine.py                 # N = 20,000 and 100,000, 1 and 2 threads
-    python benchmarks/engine.py --sizes 1000 10000 100000 1000000 --threads 2 --scaling
+    python benchmarks/engine.py                      # N = 20,000 and 100,000, 1 and 2 threads
+    python benchmarks/engine.py --sizes 20000 --threads 2 --json
+
+The cost per particle-step from 1e3 to 1e6 particles is measured by benchmarks/scaling.py.
 """
 
 from __future__ import annotations
@@ -52,9 +54,25 @@ def lattice_in_cylinder(n, cylinder_radius, r_b, rng):
     return pos + rng.uniform(-0.005, 0.005, pos.shape) * r_b
 
 
+def _settle(engine, log, label, max_time, ratio_wanted=1e-5):
+    start = time.perf_counter()
+    while engine.time < max_time:
+        engine.run(0.02)
+        e = engine.energy()
+        ratio = (e["kinetic_translational"] + e["kinetic_rotational"]) / e["gravitational"]
+        log(f"  settling {label}: t={engine.time:.2f} s, E_kin/E_pot={ratio:.1e}, "
+            f"{time.perf_counter() - start:.0f} s wall")
+        if ratio < ratio_wanted:
+            break
+
+
 def settled_bed(n, silo_radius_rb=16.0, seed=1, log=print):
-    """Positions and radii of a settled bed (cached): lattice, random species, settle until
-    E_kin < 1e-6 E_pot or 0.6 s."""
+    """Positions and radii of a settled bed (cached in benchmarks/results/).
+
+    Up to 20,000 particles: a jittered lattice with random species settles from rest. Larger
+    beds stack copies of the settled 20,000-particle bed and settle again. Settling stops when
+    E_kin < 1e-5 E_pot (or after 1.5 s for the first kind, 0.4 s for the second).
+    """
     RESULTS.mkdir(exist_ok=True)
     path = RESULTS / f"bed_{n}_{silo_radius_rb:g}rb.npz"
     if path.exists():
@@ -63,18 +81,19 @@ def settled_bed(n, silo_radius_rb=16.0, seed=1, log=print):
     species, material, walls = problem(silo_radius_rb)
     rng = np.random.default_rng(seed)
     r_b = species.radius[0]
-    pos = lattice_in_cylinder(n, walls.cylinder_radius, r_b, rng)
-    radii = rng.choice(species.radii, n)
+    if n <= 20_000:
+        pos = lattice_in_cylinder(n, walls.cylinder_radius, r_b, rng)
+        radii = rng.choice(species.radii, n)
+        max_time = 1.5
+    else:
+        block_pos, block_radii = settled_bed(20_000, silo_radius_rb, seed, log)
+        height = block_pos[:, 2].max() + 2 * r_b
+        copies = int(np.ceil(n / len(block_pos)))
+        pos = np.concatenate([block_pos + [0.0, 0.0, k * height] for k in range(copies)])[:n]
+        radii = np.concatenate([block_radii] * copies)[:n]
+        max_time = 0.4
     engine = sf.Engine(pos, radii=radii, species_table=species, material=material, walls=walls, dt=DT)
-    start = time.perf_counter()
-    for _ in range(60):
-        engine.run(0.01)
-        e = engine.energy()
-        ratio = (e["kinetic_translational"] + e["kinetic_rotational"]) / e["gravitational"]
-        log(f"  settling N={n}: t={engine.time:.2f} s, E_kin/E_pot={ratio:.1e}, "
-            f"{time.perf_counter() - start:.0f} s wall")
-        if ratio < 1e-6:
-            break
+    _settle(engine, log, f"N={n}", max_time)
     np.savez(path, positions=engine.positions, radii=engine.radii)
     return engine.positions, engine.radii
 
@@ -121,14 +140,12 @@ def main(argv=None):
     parser.add_argument("--sizes", type=int, nargs="+", default=[20_000, 100_000])
     parser.add_argument("--threads", type=int, nargs="+", default=[1, 2])
     parser.add_argument("--steps", type=int, default=2000)
-    parser.add_argument("--scaling", action="store_true",
-                        help="scale the silo radius with N^(1/3) (16 r_b at N = 20,000) instead of 16 r_b")
     parser.add_argument("--json", action="store_true", help="print JSON lines instead of a table")
     args = parser.parse_args(argv)
     log = (lambda s: print(s, file=sys.stderr)) if args.json else print
     rows = []
     for n in args.sizes:
-        radius = 16.0 * (n / 20_000) ** (1 / 3) if args.scaling else 16.0
+        radius = 16.0
         for threads in args.threads:
             for row in run_case(n, threads, args.steps, radius, log=log):
                 row["silo_radius_rb"] = round(radius, 2)

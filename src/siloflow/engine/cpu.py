@@ -484,7 +484,7 @@ def rebuild(st, p, n):
 
 
 @_jit
-def advance(st, p, n, n_steps, force_rebuild):
+def advance(st, p, n, n_steps):
     """Run up to ``n_steps`` time steps. Returns (status, steps completed, rebuilds).
 
     On entry and on DONE/OUTLET the velocities are on-step and the forces belong to the
@@ -497,8 +497,7 @@ def advance(st, p, n, n_steps, force_rebuild):
     for step in range(n_steps):
         max_disp2, below = kick_drift(st, p, n, half_kicks)
         half_kicks = 2
-        if force_rebuild or max_disp2 > skin2:
-            force_rebuild = False
+        if max_disp2 > skin2:
             rebuilds += 1
             if rebuild(st, p, n) > st.nbr.shape[1]:
                 return NEIGHBOUR_OVERFLOW, step, rebuilds

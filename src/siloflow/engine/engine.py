@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import warnings
 from dataclasses import dataclass
@@ -161,7 +162,6 @@ class Engine:
         a.ids[:] = np.arange(n, dtype=np.int32)
         a.slot_of[:] = np.arange(n, dtype=np.int32)
         self._n = n
-        self.time = 0.0
         self.steps = 0
         self.rebuilds = 0
         self.removed_mass = 0.0
@@ -184,10 +184,10 @@ class Engine:
 
     def open_orifice(self):
         """Open the hole in the bottom plate (takes effect at the next step)."""
-        self._set_walls(Silo(**{**self.walls.__dict__, "orifice_open": True}))
+        self._set_walls(dataclasses.replace(self.walls, orifice_open=True))
 
     def close_orifice(self):
-        self._set_walls(Silo(**{**self.walls.__dict__, "orifice_open": False}))
+        self._set_walls(dataclasses.replace(self.walls, orifice_open=False))
 
     @property
     def dt(self) -> float:
@@ -209,6 +209,7 @@ class Engine:
             numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
 
     def _rebuild(self):
+        """Rebuild the neighbour list, growing its rows until every particle's neighbours fit."""
         while True:
             most = cpu.rebuild(self._arrays, self._params, self._n)
             self.rebuilds += 1
@@ -216,13 +217,18 @@ class Engine:
                 return
             self._arrays = grow_neighbours(self._arrays, int(most * 1.25) + 2)
 
-    def _forces(self, update_history: bool):
-        self._forces_from_half_step = update_history
-        overflow = cpu.compute_forces(self._arrays, self._params, self._n, update_history, False)
+    def _grow_history(self):
+        """Grow the history rows and recompute the rows that did not fit (their springs are intact)."""
+        overflow = 1
         while overflow:
             needed = int(self._arrays.nbr_count[: self._n].max())
             self._arrays = grow_history(self._arrays, max(needed, int(self._arrays.hist_partner.shape[1] * 1.5)))
-            overflow = cpu.compute_forces(self._arrays, self._params, self._n, update_history, True)
+            overflow = cpu.compute_forces(self._arrays, self._params, self._n, True, True)
+
+    def _forces(self, update_history: bool):
+        self._forces_from_half_step = update_history
+        if cpu.compute_forces(self._arrays, self._params, self._n, update_history, False):
+            self._grow_history()
 
     def step(self, n_steps: int = 1, on_outlet=None) -> None:
         """Advance ``n_steps`` time steps.
@@ -235,34 +241,30 @@ class Engine:
             raise ValueError(f"n_steps = {n_steps!r} must be a non-negative integer")
         self._threads()
         remaining = int(n_steps)
-        force_rebuild = False
-        while remaining > 0:
-            status, done, rebuilds = cpu.advance(self._arrays, self._params, self._n, remaining, force_rebuild)
-            force_rebuild = False
+        while remaining > 0 and self._n > 0:
+            status, done, rebuilds = cpu.advance(self._arrays, self._params, self._n, remaining)
             self.rebuilds += rebuilds
+            if status == cpu.NEIGHBOUR_OVERFLOW:  # finish the step after growing the list
+                self._rebuild()
+                self._forces(update_history=True)
+            elif status == cpu.HISTORY_OVERFLOW:
+                self._grow_history()
             if status in (cpu.NEIGHBOUR_OVERFLOW, cpu.HISTORY_OVERFLOW):
-                if status == cpu.NEIGHBOUR_OVERFLOW:
-                    self.rebuilds -= 1  # counted again by _rebuild
-                    self._rebuild()
-                    self._forces(update_history=True)
-                else:
-                    overflow = 1
-                    while overflow:
-                        needed = int(self._arrays.nbr_count[: self._n].max())
-                        self._arrays = grow_history(self._arrays,
-                                                    max(needed, int(self._arrays.hist_partner.shape[1] * 1.5)))
-                        overflow = cpu.compute_forces(self._arrays, self._params, self._n, True, True)
                 cpu.half_kick(self._arrays, self._params, self._n)
                 done += 1
-            self._forces_from_half_step = self._forces_from_half_step or done > 0
+            if done:
+                self._forces_from_half_step = True
             self.steps += done
-            self.time += done * self.dt
             remaining -= done
-            if status == cpu.OUTLET or (status != cpu.DONE and self._below_outlet().size):
+            if status != cpu.DONE:
                 ids = self._below_outlet()
                 if ids.size:
                     (on_outlet or Engine.remove)(self, ids)
-                    force_rebuild = False  # remove/relocate rebuild the list themselves
+
+    @property
+    def time(self) -> float:
+        """Simulated time, s (steps × Δt)."""
+        return self.steps * self.dt
 
     def run(self, duration: float, on_outlet=None) -> None:
         """Advance by ``duration`` seconds (rounded to whole steps)."""
