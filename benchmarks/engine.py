@@ -54,7 +54,7 @@ def lattice_in_cylinder(n, cylinder_radius, r_b, rng):
     return pos + rng.uniform(-0.005, 0.005, pos.shape) * r_b
 
 
-def _settle(engine, log, label, max_time, ratio_wanted=1e-5):
+def _settle(engine, log, label, max_time, ratio_wanted=1e-4):
     start = time.perf_counter()
     while engine.time < max_time:
         engine.run(0.02)
@@ -71,7 +71,7 @@ def settled_bed(n, silo_radius_rb=16.0, seed=1, log=print):
 
     Up to 20,000 particles: a jittered lattice with random species settles from rest. Larger
     beds stack copies of the settled 20,000-particle bed and settle again. Settling stops when
-    E_kin < 1e-5 E_pot (or after 1.5 s for the first kind, 0.4 s for the second).
+    E_kin < 1e-4 E_pot (or after 1.5 s for the first kind, 0.25 s for the second).
     """
     RESULTS.mkdir(exist_ok=True)
     path = RESULTS / f"bed_{n}_{silo_radius_rb:g}rb.npz"
@@ -91,7 +91,7 @@ def settled_bed(n, silo_radius_rb=16.0, seed=1, log=print):
         copies = int(np.ceil(n / len(block_pos)))
         pos = np.concatenate([block_pos + [0.0, 0.0, k * height] for k in range(copies)])[:n]
         radii = np.concatenate([block_radii] * copies)[:n]
-        max_time = 0.4
+        max_time = 0.25
     engine = sf.Engine(pos, radii=radii, species_table=species, material=material, walls=walls, dt=DT)
     _settle(engine, log, f"N={n}", max_time)
     np.savez(path, positions=engine.positions, radii=engine.radii)

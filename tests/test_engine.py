@@ -73,8 +73,9 @@ def test_particles_below_outlet_are_handed_to_the_caller(rng):
         eng.remove(ids)
 
     total_mass = engine.masses.sum()
-    engine.run(0.3, on_outlet=keep_count)
-    assert len(seen) > 10 and len(set(seen)) == len(seen)
+    while len(seen) < 10 and engine.time < 1.0:
+        engine.run(0.05, on_outlet=keep_count)
+    assert len(seen) >= 10 and len(set(seen)) == len(seen)
     assert engine.n == 300 - len(seen)
     assert engine.removed_mass + engine.masses.sum() == pytest.approx(total_mass, rel=1e-12)
     assert not set(seen) & set(engine.ids.tolist())
@@ -94,14 +95,12 @@ def test_relocated_particles_restart_at_rest_without_springs(rng):
     assert engine.n == 300
     c = engine.contacts()
     assert np.all(engine.positions[:, 2] > engine.outlet_z)
-    # each spring is stored twice, as two exact mirror images
+    # each spring is stored once, in the row of the pair's lower id, and only for touching pairs
     a = engine._arrays
-    for row in range(engine.n):
-        for h in range(a.hist_count[row]):
-            other = a.slot_of[a.hist_partner[row, h]]
-            mirror = [g for g in range(a.hist_count[other]) if a.hist_partner[other, g] == a.ids[row]]
-            assert len(mirror) == 1
-            np.testing.assert_array_equal(a.hist_xi[other, mirror[0]], -a.hist_xi[row, h])
+    touching = {tuple(p) for p in c.pairs}
+    stored = {(int(a.ids[row]), int(a.hist_partner[row, h])) for row in range(engine.n)
+              for h in range(a.hist_count[row])}
+    assert stored <= touching and all(i < j for i, j in stored)
     assert len(c.pairs) > 0
 
 

@@ -51,11 +51,13 @@ def test_neighbour_list_equals_all_pairs_within_cutoff(rng):
     r = engine.species_table.radii[a.species[:n]]
     dist = cdist(pos, pos)
     np.fill_diagonal(dist, np.inf)
-    want = dist < r[:, None] + r[None, :] + engine.skin
+    within = dist < r[:, None] + r[None, :] + engine.skin
+    ids = a.ids[:n]
+    want = within & (ids[:, None] < ids[None, :])  # each pair once, in the row of the lower id
     got = np.zeros_like(want)
     for i in range(n):
         got[i, a.nbr[i, : a.nbr_count[i]]] = True
-    assert want.sum() > 4 * n  # dense enough to matter
+    assert want.sum() > 2 * n  # dense enough to matter
     np.testing.assert_array_equal(got, want)
 
 

@@ -12,10 +12,11 @@ leap-frog, ω_{n+½} = ω_{n−½} + Δt T_n / I):
     F, T ← contacts(x, v_{n+½}, ω_{n+½}) + m g   (tangential springs advanced once)
     v += ½Δt F/m, ω += ½Δt T/I
 
-Each particle sums its own contacts from a full neighbour list (every pair in both rows), so
-there are no atomics: the two views of a pair are exact mirror images (every operation is
-negated exactly), which conserves momentum to rounding, and the result does not depend on the
-number of threads.
+Each pair is listed once, in the row of its lower particle id, evaluated once and applied to both
+particles (Newton's third law). Without atomics: the slots are sorted by cell, rows are processed
+in chunks of two cell layers, and chunks of one colour (every other chunk) never touch the same
+particle, so they run in parallel, one colour after the other. Every sum has a fixed order, so
+the result does not depend on the number of threads.
 
 The public kernels take the state and parameter tuples and hand plain arrays to parallel
 kernels (``_*_loop``): inside a parallel loop Numba reference-counts every array taken from a
@@ -59,7 +60,8 @@ K_N, GAMMA_N, K_T, GAMMA_T, MU = range(5)
 def _pair(dx, dy, dz, d2, ri, rj, law, vi0, vi1, vi2, wi0, wi1, wi2, vj0, vj1, vj2, wj0, wj1, wj2,
           xi0, xi1, xi2, spring_dt, clamp):
     """Contact of i with j given x_i − x_j = (dx, dy, dz), d2 = |x_i − x_j|² < (r_i + r_j)² and the
-    pair's row of the law table. Returns the overlap, the arm of i and the contact_force tuple."""
+    pair's row of the law table. Returns the overlap, the normal, the arm of i and the
+    contact_force tuple."""
     d = math.sqrt(d2)
     inv_d = 1.0 / d
     nx = dx * inv_d
@@ -70,7 +72,7 @@ def _pair(dx, dy, dz, d2, ri, rj, law, vi0, vi1, vi2, wi0, wi1, wi2, vj0, vj1, v
                                                 vj0, vj1, vj2, wj0, wj1, wj2)
     f = contact_force(nx, ny, nz, overlap, ux, uy, uz, xi0, xi1, xi2, law[K_N], law[GAMMA_N], law[K_T],
                       law[GAMMA_T], law[MU], spring_dt, clamp)
-    return overlap, ax, ay, az, f
+    return overlap, nx, ny, nz, ax, ay, az, f
 
 
 @_inline
@@ -151,121 +153,155 @@ def half_kick(st, p, n):
 
 @_parallel
 def _forces_loop(pos, vel, omega, species, ids, force, torque, nbr, nbr_count, hist_partner, hist_xi,
-                 hist_count, wall_xi, row_overflow, thread_partner, thread_xi, radius, mass, pair_law, wall_law,
-                 gx, gy, gz, spring_dt, clamp, has_cylinder, cylinder_radius, has_plate, orifice_radius,
-                 n, update_history, only_flagged):
+                 hist_count, wall_xi, row_overflow, thread_partner, thread_xi, cell_start, layers, radius, mass,
+                 pair_law, wall_law, gx, gy, gz, spring_dt, clamp, has_cylinder, cylinder_radius, has_plate,
+                 orifice_radius, n, update_history, only_flagged):
     hist_cap = hist_partner.shape[1]
+    cells_per_layer = layers[0]
+    n_layers = layers[1]
+    if not only_flagged:
+        for i in prange(n):
+            m = mass[species[i]]
+            force[i, 0] = m * gx
+            force[i, 1] = m * gy
+            force[i, 2] = m * gz
+            torque[i, 0] = 0.0
+            torque[i, 1] = 0.0
+            torque[i, 2] = 0.0
+    # Chunks of two cell layers. A row's partners lie at most one layer away, so chunks of one
+    # colour (every other chunk) never write the same particle: they run in parallel, the two
+    # colours one after the other. The order of every sum is fixed by the slots alone.
+    n_chunks = (n_layers + 1) // 2
     overflow = 0
-    for i in prange(n):
-        if only_flagged and row_overflow[i] == 0:
-            continue
-        tid = numba.get_thread_id()
-        row = i
-        si = species[i]
-        ri = radius[si]
-        mi = mass[si]
-        x0 = pos[i, 0]
-        x1 = pos[i, 1]
-        x2 = pos[i, 2]
-        vi0 = vel[i, 0]
-        vi1 = vel[i, 1]
-        vi2 = vel[i, 2]
-        wi0 = omega[i, 0]
-        wi1 = omega[i, 1]
-        wi2 = omega[i, 2]
-        fx = mi * gx
-        fy = mi * gy
-        fz = mi * gz
-        tx = 0.0
-        ty = 0.0
-        tz = 0.0
-        n_hist = hist_count[row]
-        n_new = 0
-        for k in range(nbr_count[i]):
-            j = nbr[i, k]
-            sj = species[j]
-            rj = radius[sj]
-            rs = ri + rj
-            dx = x0 - pos[j, 0]
-            dy = x1 - pos[j, 1]
-            dz = x2 - pos[j, 2]
-            d2 = dx * dx + dy * dy + dz * dz
-            if d2 >= rs * rs:
-                continue
-            partner = ids[j]
-            s0 = 0.0
-            s1 = 0.0
-            s2 = 0.0
-            for h in range(n_hist):
-                if hist_partner[row, h] == partner:
-                    s0 = hist_xi[row, h, 0]
-                    s1 = hist_xi[row, h, 1]
-                    s2 = hist_xi[row, h, 2]
-                    break
-            _, ax, ay, az, f = _pair(dx, dy, dz, d2, ri, rj, pair_law[si, sj], vi0, vi1, vi2, wi0, wi1, wi2,
-                                     vel[j, 0], vel[j, 1], vel[j, 2], omega[j, 0], omega[j, 1], omega[j, 2],
-                                     s0, s1, s2, spring_dt, clamp)
-            fx += f[0]
-            fy += f[1]
-            fz += f[2]
-            tx += ay * f[5] - az * f[4]
-            ty += az * f[3] - ax * f[5]
-            tz += ax * f[4] - ay * f[3]
-            thread_partner[tid, n_new] = partner
-            thread_xi[tid, n_new, 0] = f[6]
-            thread_xi[tid, n_new, 1] = f[7]
-            thread_xi[tid, n_new, 2] = f[8]
-            n_new += 1
+    for colour in range(2):
+        for kk in prange((n_chunks - colour + 1) // 2):
+            k = 2 * kk + colour
+            first = cell_start[2 * k * cells_per_layer]
+            last = cell_start[min(2 * k + 2, n_layers) * cells_per_layer]
+            tid = numba.get_thread_id()
+            chunk_overflow = 0
+            for i in range(first, last):
+                if only_flagged and row_overflow[i] == 0:
+                    continue
+                si = species[i]
+                ri = radius[si]
+                x0 = pos[i, 0]
+                x1 = pos[i, 1]
+                x2 = pos[i, 2]
+                vi0 = vel[i, 0]
+                vi1 = vel[i, 1]
+                vi2 = vel[i, 2]
+                wi0 = omega[i, 0]
+                wi1 = omega[i, 1]
+                wi2 = omega[i, 2]
+                fx = 0.0
+                fy = 0.0
+                fz = 0.0
+                tx = 0.0
+                ty = 0.0
+                tz = 0.0
+                n_hist = hist_count[i]
+                n_new = 0
+                for q in range(nbr_count[i]):
+                    j = nbr[i, q]
+                    sj = species[j]
+                    rj = radius[sj]
+                    rs = ri + rj
+                    dx = x0 - pos[j, 0]
+                    dy = x1 - pos[j, 1]
+                    dz = x2 - pos[j, 2]
+                    d2 = dx * dx + dy * dy + dz * dz
+                    if d2 >= rs * rs:
+                        continue
+                    partner = ids[j]
+                    s0 = 0.0
+                    s1 = 0.0
+                    s2 = 0.0
+                    for h in range(n_hist):
+                        if hist_partner[i, h] == partner:
+                            s0 = hist_xi[i, h, 0]
+                            s1 = hist_xi[i, h, 1]
+                            s2 = hist_xi[i, h, 2]
+                            break
+                    overlap, nx, ny, nz, ax, ay, az, f = _pair(
+                        dx, dy, dz, d2, ri, rj, pair_law[si, sj], vi0, vi1, vi2, wi0, wi1, wi2,
+                        vel[j, 0], vel[j, 1], vel[j, 2], omega[j, 0], omega[j, 1], omega[j, 2],
+                        s0, s1, s2, spring_dt, clamp)
+                    fx += f[0]
+                    fy += f[1]
+                    fz += f[2]
+                    tx += ay * f[5] - az * f[4]
+                    ty += az * f[3] - ax * f[5]
+                    tz += ax * f[4] - ay * f[3]
+                    if not only_flagged:
+                        # Newton's third law; j's own lever arm a_j = (r_j − δ/2) n, torque a_j × (−F_t).
+                        arm = rj - 0.5 * overlap
+                        bx = arm * nx
+                        by = arm * ny
+                        bz = arm * nz
+                        force[j, 0] -= f[0]
+                        force[j, 1] -= f[1]
+                        force[j, 2] -= f[2]
+                        torque[j, 0] -= by * f[5] - bz * f[4]
+                        torque[j, 1] -= bz * f[3] - bx * f[5]
+                        torque[j, 2] -= bx * f[4] - by * f[3]
+                    thread_partner[tid, n_new] = partner
+                    thread_xi[tid, n_new, 0] = f[6]
+                    thread_xi[tid, n_new, 1] = f[7]
+                    thread_xi[tid, n_new, 2] = f[8]
+                    n_new += 1
 
-        # Walls: one spring slot per wall, 0 when not touching; written only if the row fits.
-        c0 = 0.0
-        c1 = 0.0
-        c2 = 0.0
-        p0 = 0.0
-        p1 = 0.0
-        p2 = 0.0
-        for wall in range(2):
-            overlap, nx, ny, nz = _wall_geometry(wall, x0, x1, x2, ri, has_cylinder, cylinder_radius,
-                                                 has_plate, orifice_radius)
-            if overlap > 0.0:
-                ax, ay, az, f = _wall(wall_law, wall, si, ri, overlap, nx, ny, nz, vi0, vi1, vi2, wi0, wi1, wi2,
-                                      wall_xi[row, wall, 0], wall_xi[row, wall, 1], wall_xi[row, wall, 2],
-                                      spring_dt, clamp)
-                fx += f[0]
-                fy += f[1]
-                fz += f[2]
-                tx += ay * f[5] - az * f[4]
-                ty += az * f[3] - ax * f[5]
-                tz += ax * f[4] - ay * f[3]
-                if wall == 0:
-                    c0, c1, c2 = f[6], f[7], f[8]
-                else:
-                    p0, p1, p2 = f[6], f[7], f[8]
+                # Walls: one spring slot per wall, 0 when not touching; written only if the row fits.
+                c0 = 0.0
+                c1 = 0.0
+                c2 = 0.0
+                p0 = 0.0
+                p1 = 0.0
+                p2 = 0.0
+                for wall in range(2):
+                    overlap, nx, ny, nz = _wall_geometry(wall, x0, x1, x2, ri, has_cylinder, cylinder_radius,
+                                                         has_plate, orifice_radius)
+                    if overlap > 0.0:
+                        ax, ay, az, f = _wall(wall_law, wall, si, ri, overlap, nx, ny, nz, vi0, vi1, vi2,
+                                              wi0, wi1, wi2, wall_xi[i, wall, 0], wall_xi[i, wall, 1],
+                                              wall_xi[i, wall, 2], spring_dt, clamp)
+                        fx += f[0]
+                        fy += f[1]
+                        fz += f[2]
+                        tx += ay * f[5] - az * f[4]
+                        ty += az * f[3] - ax * f[5]
+                        tz += ax * f[4] - ay * f[3]
+                        if wall == 0:
+                            c0, c1, c2 = f[6], f[7], f[8]
+                        else:
+                            p0, p1, p2 = f[6], f[7], f[8]
 
-        force[i, 0] = fx
-        force[i, 1] = fy
-        force[i, 2] = fz
-        torque[i, 0] = tx
-        torque[i, 1] = ty
-        torque[i, 2] = tz
-        if update_history:
-            if n_new <= hist_cap:
-                for h in range(n_new):
-                    hist_partner[row, h] = thread_partner[tid, h]
-                    hist_xi[row, h, 0] = thread_xi[tid, h, 0]
-                    hist_xi[row, h, 1] = thread_xi[tid, h, 1]
-                    hist_xi[row, h, 2] = thread_xi[tid, h, 2]
-                hist_count[row] = n_new
-                wall_xi[row, 0, 0] = c0
-                wall_xi[row, 0, 1] = c1
-                wall_xi[row, 0, 2] = c2
-                wall_xi[row, 1, 0] = p0
-                wall_xi[row, 1, 1] = p1
-                wall_xi[row, 1, 2] = p2
-                row_overflow[i] = 0
-            else:
-                row_overflow[i] = 1
-                overflow += 1
+                if not only_flagged:
+                    force[i, 0] += fx
+                    force[i, 1] += fy
+                    force[i, 2] += fz
+                    torque[i, 0] += tx
+                    torque[i, 1] += ty
+                    torque[i, 2] += tz
+                if update_history:
+                    if n_new <= hist_cap:
+                        for h in range(n_new):
+                            hist_partner[i, h] = thread_partner[tid, h]
+                            hist_xi[i, h, 0] = thread_xi[tid, h, 0]
+                            hist_xi[i, h, 1] = thread_xi[tid, h, 1]
+                            hist_xi[i, h, 2] = thread_xi[tid, h, 2]
+                        hist_count[i] = n_new
+                        wall_xi[i, 0, 0] = c0
+                        wall_xi[i, 0, 1] = c1
+                        wall_xi[i, 0, 2] = c2
+                        wall_xi[i, 1, 0] = p0
+                        wall_xi[i, 1, 1] = p1
+                        wall_xi[i, 1, 2] = p2
+                        row_overflow[i] = 0
+                    else:
+                        row_overflow[i] = 1
+                        chunk_overflow += 1
+            overflow += chunk_overflow
     return overflow
 
 
@@ -273,17 +309,18 @@ def _forces_loop(pos, vel, omega, species, ids, force, torque, nbr, nbr_count, h
 def compute_forces(st, p, n, update_history, only_flagged):
     """Total force and torque on every particle from its contacts, walls and gravity.
 
+    Each pair is evaluated once, in the row of its lower id, and applied to both particles.
     With ``update_history`` the tangential springs are advanced by Δt and stored; contacts that
     opened lose their spring. A history row that does not fit is not written at all and its slot
     is flagged in ``row_overflow``; after growing the history, calling again with
-    ``only_flagged`` recomputes exactly those rows (their springs are still the old ones).
-    Returns the number of rows that did not fit.
+    ``only_flagged`` recomputes the springs of exactly those rows (their old springs are intact)
+    and leaves the forces alone. Returns the number of rows that did not fit.
     """
     spring_dt = p.dt if update_history else 0.0
     return _forces_loop(st.pos, st.vel, st.omega, st.species, st.ids, st.force, st.torque, st.nbr, st.nbr_count,
                         st.hist_partner, st.hist_xi, st.hist_count, st.wall_xi, st.row_overflow,
-                        st.thread_partner, st.thread_xi, p.radius, p.mass, p.pair_law, p.wall_law,
-                        p.gx, p.gy, p.gz, spring_dt, p.clamp_normal, p.has_cylinder,
+                        st.thread_partner, st.thread_xi, st.cell_start, st.layers, p.radius, p.mass, p.pair_law,
+                        p.wall_law, p.gx, p.gy, p.gz, spring_dt, p.clamp_normal, p.has_cylinder,
                         p.cylinder_radius, p.has_plate, p.orifice_radius, n, update_history, only_flagged)
 
 
@@ -400,7 +437,7 @@ def _cell_loop(pos, cell_of, n, lo0, lo1, lo2, inv_h, nx, ny, nz):
 
 
 @_parallel
-def _neighbour_loop(pos, species, cell_of, start, nbr, nbr_count, pos_ref, radius, skin, n, nx, ny, nz):
+def _neighbour_loop(pos, species, ids, cell_of, start, nbr, nbr_count, pos_ref, radius, skin, n, nx, ny, nz):
     cap = nbr.shape[1]
     most = 0
     for i in prange(n):
@@ -412,6 +449,7 @@ def _neighbour_loop(pos, species, cell_of, start, nbr, nbr_count, pos_ref, radiu
         x0 = pos[i, 0]
         x1 = pos[i, 1]
         x2 = pos[i, 2]
+        own = ids[i]
         count = 0
         for gz in range(max(cz - 1, 0), min(cz + 2, nz)):
             for gy in range(max(cy - 1, 0), min(cy + 2, ny)):
@@ -420,7 +458,7 @@ def _neighbour_loop(pos, species, cell_of, start, nbr, nbr_count, pos_ref, radiu
                 first = start[row + max(cx - 1, 0)]
                 last = start[row + min(cx + 1, nx - 1) + 1]
                 for j in range(first, last):
-                    if j == i:
+                    if ids[j] <= own:  # half list: the lower id holds the pair
                         continue
                     cut = ri + radius[species[j]]
                     d0 = x0 - pos[j, 0]
@@ -443,8 +481,9 @@ def rebuild(st, p, n):
 
     Cells are cubes of edge ≥ 2 r_max + skin over the particles' bounding box, numbered with x
     fastest; a counting sort puts each cell's particles in consecutive slots. A pair (i, j) is a
-    neighbour when |x_i − x_j| < r_i + r_j + skin. Returns the largest neighbour count; when it
-    exceeds the capacity the list is incomplete and must be rebuilt after growing it.
+    neighbour when |x_i − x_j| < r_i + r_j + skin; it is listed once, in the row of the lower id.
+    Returns the largest neighbour count; when it exceeds the capacity the list is incomplete and
+    must be rebuilt after growing it.
     """
     box = np.empty(6)
     _bounds_loop(st.pos, n, box)
@@ -479,8 +518,10 @@ def rebuild(st, p, n):
         order[fill[c]] = i
         fill[c] += 1
     permute(st, n)
-    return _neighbour_loop(st.pos, st.species, st.cell_of, start, st.nbr, st.nbr_count, st.pos_ref, p.radius,
-                           p.skin, n, nx, ny, nz)
+    st.layers[0] = nx * ny
+    st.layers[1] = nz
+    return _neighbour_loop(st.pos, st.species, st.ids, st.cell_of, start, st.nbr, st.nbr_count, st.pos_ref,
+                           p.radius, p.skin, n, nx, ny, nz)
 
 
 @_jit
@@ -518,8 +559,6 @@ def count_contacts(st, p, n):
         ri = p.radius[st.species[i]]
         for k in range(st.nbr_count[i]):
             j = st.nbr[i, k]
-            if st.ids[j] < st.ids[i]:
-                continue
             rs = ri + p.radius[st.species[j]]
             d2 = 0.0
             for d in range(3):
@@ -565,8 +604,6 @@ def fill_contacts(st, p, n, back, pair_ids, pair_force, pair_point, pair_overlap
         for k in range(st.nbr_count[i]):
             j = st.nbr[i, k]
             partner = st.ids[j]
-            if partner < own:
-                continue
             sj = st.species[j]
             rj = p.radius[sj]
             dx = st.pos[i, 0] - st.pos[j, 0]
@@ -584,7 +621,7 @@ def fill_contacts(st, p, n, back, pair_ids, pair_force, pair_point, pair_overlap
                     s1 = st.hist_xi[row, h, 1]
                     s2 = st.hist_xi[row, h, 2]
             vj = _half_step_velocity(st, p, j, back)
-            overlap, ax, ay, az, f = _pair(dx, dy, dz, d2, ri, rj, p.pair_law[s, sj],
+            overlap, _, _, _, ax, ay, az, f = _pair(dx, dy, dz, d2, ri, rj, p.pair_law[s, sj],
                                            vi[0], vi[1], vi[2], vi[3], vi[4], vi[5],
                                            vj[0], vj[1], vj[2], vj[3], vj[4], vj[5], s0, s1, s2, 0.0, p.clamp_normal)
             pair_ids[kp, 0] = own
@@ -619,23 +656,27 @@ def fill_contacts(st, p, n, back, pair_ids, pair_force, pair_point, pair_overlap
             kw += 1
 
 
+@_parallel
+def _forget_loop(ids, hist_partner, hist_xi, hist_count, wall_xi, forget, n):
+    for i in prange(n):
+        if forget[ids[i]]:
+            hist_count[i] = 0
+            for wall in range(wall_xi.shape[1]):
+                for d in range(3):
+                    wall_xi[i, wall, d] = 0.0
+            continue
+        w = 0
+        for g in range(hist_count[i]):
+            if not forget[hist_partner[i, g]]:
+                hist_partner[i, w] = hist_partner[i, g]
+                for d in range(3):
+                    hist_xi[i, w, d] = hist_xi[i, g, d]
+                w += 1
+        hist_count[i] = w
+
+
 @_jit
-def forget_contacts(st, slots):
-    """Erase every spring of the particles in ``slots``, and their partners' views of the same
-    contacts (each contact is stored on both sides)."""
-    for a in slots:
-        own = st.ids[a]
-        for h in range(st.hist_count[a]):
-            b = st.slot_of[st.hist_partner[a, h]]
-            w = 0
-            for g in range(st.hist_count[b]):
-                if st.hist_partner[b, g] != own:
-                    st.hist_partner[b, w] = st.hist_partner[b, g]
-                    for d in range(3):
-                        st.hist_xi[b, w, d] = st.hist_xi[b, g, d]
-                    w += 1
-            st.hist_count[b] = w
-        st.hist_count[a] = 0
-        for wall in range(st.wall_xi.shape[1]):
-            for d in range(3):
-                st.wall_xi[a, wall, d] = 0.0
+def forget_contacts(st, n, forget):
+    """Erase every spring of the particles whose id is flagged in ``forget`` (a bool per id):
+    their own rows and their entries in their partners' rows."""
+    _forget_loop(st.ids, st.hist_partner, st.hist_xi, st.hist_count, st.wall_xi, forget, n)

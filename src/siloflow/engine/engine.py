@@ -25,7 +25,7 @@ class Contacts:
 
     pairs        (M, 2) particle ids (i < j);  pair_force (M, 3) force on i;  pair_point (M, 3)
                  contact point;  pair_overlap (M,) δ;  pair_spring (M, 3) tangential spring ξ
-                 as i sees it (j's is −ξ).
+                 as i sees it (j would see −ξ).
     wall_pairs   (K, 2) (particle id, wall id: 0 cylinder, 1 plate);  wall_force, wall_point,
                  wall_overlap, wall_spring likewise.
     """
@@ -287,13 +287,18 @@ class Engine:
             raise ValueError(f"particle id {int(bad[0])} is not in the engine")
         return slot_of[ids]
 
+    def _forget(self, slots):
+        forget = np.zeros(self._arrays.slot_of.shape[0], np.bool_)
+        forget[self._arrays.ids[slots]] = True
+        cpu.forget_contacts(self._arrays, self._n, forget)
+
     def remove(self, ids) -> None:
         """Take particles out (their contacts are forgotten on both sides)."""
         slots = self._slots_of(ids)
         if slots.size == 0:
             return
         a = self._arrays
-        cpu.forget_contacts(a, slots)
+        self._forget(slots)
         self.removed_mass += float(self.species_table.mass[a.species[slots]].sum())
         self.removed_count += slots.size
         keep = np.ones(self._n, bool)
@@ -318,7 +323,7 @@ class Engine:
         vel = _as_vectors("velocities", None if velocities is None
                           else np.asarray(velocities, dtype=float).reshape(-1, 3)[order], slots.size, 3)
         a = self._arrays
-        cpu.forget_contacts(a, slots)
+        self._forget(slots)
         a.pos[slots] = pos
         a.vel[slots] = vel
         a.omega[slots] = 0.0

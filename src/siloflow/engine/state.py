@@ -33,17 +33,18 @@ class Arrays(NamedTuple):
     scratch_i: np.ndarray    # (cap,) int32 permutation scratch
     row_overflow: np.ndarray  # (cap,) uint8, 1 where a history row did not fit
     slot_of: np.ndarray      # (n_ids,) int32 slot of each id, -1 once removed
-    # contact history per slot; each particle keeps its own view of a contact
-    hist_partner: np.ndarray  # (cap, hist_cap) int32 partner id
-    hist_xi: np.ndarray       # (cap, hist_cap, 3) tangential spring ξ (m)
+    # contact history per slot, in the row of the pair's lower id
+    hist_partner: np.ndarray  # (cap, hist_cap) int32 partner id (always higher than the row's id)
+    hist_xi: np.ndarray       # (cap, hist_cap, 3) tangential spring ξ as the lower id sees it (m)
     hist_count: np.ndarray    # (cap,) int32
     wall_xi: np.ndarray       # (cap, N_WALLS, 3) tangential spring with each wall (m)
-    # neighbour list (full: each pair appears in both rows), sorted slots
+    # neighbour list (half: each pair once, in the row of the lower id), sorted slots
     nbr: np.ndarray          # (cap, nbr_cap) int32
     nbr_count: np.ndarray    # (cap,) int32
     # cell list
     cell_start: np.ndarray   # (max_cells + 1,) int32
     cell_fill: np.ndarray    # (max_cells,) int32
+    layers: np.ndarray       # (2,) int64: cells per z layer, number of z layers (of the last build)
     # per-thread row buffers for the history update
     thread_partner: np.ndarray  # (threads, nbr_cap) int32
     thread_xi: np.ndarray       # (threads, nbr_cap, 3)
@@ -87,7 +88,7 @@ def allocate(capacity: int, n_ids: int, hist_cap: int, nbr_cap: int) -> Arrays:
         hist_partner=np.full((capacity, hist_cap), -1, i32), hist_xi=np.zeros((capacity, hist_cap, 3), f),
         hist_count=np.zeros(capacity, i32), wall_xi=np.zeros((capacity, N_WALLS, 3), f),
         nbr=np.zeros((capacity, nbr_cap), i32), nbr_count=np.zeros(capacity, i32),
-        cell_start=np.zeros(max_cells + 1, i32), cell_fill=np.zeros(max_cells, i32),
+        cell_start=np.zeros(max_cells + 1, i32), cell_fill=np.zeros(max_cells, i32), layers=np.zeros(2, np.int64),
         thread_partner=np.zeros((threads, nbr_cap), i32), thread_xi=np.zeros((threads, nbr_cap, 3), f),
     )
 
