@@ -9,8 +9,8 @@ from scipy.spatial.distance import cdist
 import siloflow as sf
 
 
-def silo_engine(rng, n=300, orifice_open=True, clamp_normal=False, **kw):
-    species = sf.SpeciesTable.paper()
+def silo_engine(rng, n=300, orifice_open=True, clamp_normal=False, species=None, **kw):
+    species = species or sf.SpeciesTable.paper()
     r_b = species.radius[0]
     pos, radii = dense_random_packing(n, np.array([-3.2, -3.2, -0.6]) * r_b, species.radius, rng)
     walls = sf.Silo(cylinder_radius=4.0 * r_b, orifice_radius=1.5 * r_b, orifice_open=orifice_open)
@@ -61,8 +61,10 @@ def test_neighbour_list_equals_all_pairs_within_cutoff(rng):
     np.testing.assert_array_equal(got, want)
 
 
-def test_forces_equal_reference_on_dense_polydisperse_configuration(rng):
-    engine = silo_engine(rng)
+@pytest.mark.parametrize("species", [sf.SpeciesTable.paper(), sf.SpeciesTable((1 / 64, 1 / 128))],
+                         ids=["paper 16:9", "ratio 2"])
+def test_forces_equal_reference_on_dense_polydisperse_configuration(rng, species):
+    engine = silo_engine(rng, species=species)
     sys = system_of(engine)
     force, torque, _, _, pairs, walls = forces(sys, engine.positions, engine.velocities,
                                                engine.angular_velocities, {}, {}, update=False)
