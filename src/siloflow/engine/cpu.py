@@ -173,134 +173,139 @@ def _forces_loop(pos, vel, omega, species, ids, force, torque, nbr, nbr_count, h
     # colours one after the other. The order of every sum is fixed by the slots alone.
     n_chunks = (n_layers + 1) // 2
     overflow = 0
+    # Chunks differ in size (a bed below empty layers): deal them out round-robin, one worker
+    # per thread, so that every thread gets its share of the bed.
+    workers = numba.get_num_threads()
     for colour in range(2):
-        for kk in prange((n_chunks - colour + 1) // 2):
-            k = 2 * kk + colour
-            first = cell_start[2 * k * cells_per_layer]
-            last = cell_start[min(2 * k + 2, n_layers) * cells_per_layer]
+        n_colour = (n_chunks - colour + 1) // 2
+        for worker in prange(workers):
             tid = numba.get_thread_id()
             chunk_overflow = 0
-            for i in range(first, last):
-                if only_flagged and row_overflow[i] == 0:
-                    continue
-                si = species[i]
-                ri = radius[si]
-                x0 = pos[i, 0]
-                x1 = pos[i, 1]
-                x2 = pos[i, 2]
-                vi0 = vel[i, 0]
-                vi1 = vel[i, 1]
-                vi2 = vel[i, 2]
-                wi0 = omega[i, 0]
-                wi1 = omega[i, 1]
-                wi2 = omega[i, 2]
-                fx = 0.0
-                fy = 0.0
-                fz = 0.0
-                tx = 0.0
-                ty = 0.0
-                tz = 0.0
-                n_hist = hist_count[i]
-                n_new = 0
-                for q in range(nbr_count[i]):
-                    j = nbr[i, q]
-                    sj = species[j]
-                    rj = radius[sj]
-                    rs = ri + rj
-                    dx = x0 - pos[j, 0]
-                    dy = x1 - pos[j, 1]
-                    dz = x2 - pos[j, 2]
-                    d2 = dx * dx + dy * dy + dz * dz
-                    if d2 >= rs * rs:
+            for kk in range(worker, n_colour, workers):
+                k = 2 * kk + colour
+                first = cell_start[2 * k * cells_per_layer]
+                last = cell_start[min(2 * k + 2, n_layers) * cells_per_layer]
+                for i in range(first, last):
+                    if only_flagged and row_overflow[i] == 0:
                         continue
-                    partner = ids[j]
-                    s0 = 0.0
-                    s1 = 0.0
-                    s2 = 0.0
-                    for h in range(n_hist):
-                        if hist_partner[i, h] == partner:
-                            s0 = hist_xi[i, h, 0]
-                            s1 = hist_xi[i, h, 1]
-                            s2 = hist_xi[i, h, 2]
-                            break
-                    overlap, nx, ny, nz, ax, ay, az, f = _pair(
-                        dx, dy, dz, d2, ri, rj, pair_law[si, sj], vi0, vi1, vi2, wi0, wi1, wi2,
-                        vel[j, 0], vel[j, 1], vel[j, 2], omega[j, 0], omega[j, 1], omega[j, 2],
-                        s0, s1, s2, spring_dt, clamp)
-                    fx += f[0]
-                    fy += f[1]
-                    fz += f[2]
-                    tx += ay * f[5] - az * f[4]
-                    ty += az * f[3] - ax * f[5]
-                    tz += ax * f[4] - ay * f[3]
-                    if not only_flagged:
-                        # Newton's third law; j's own lever arm a_j = (r_j − δ/2) n, torque a_j × (−F_t).
-                        arm = rj - 0.5 * overlap
-                        bx = arm * nx
-                        by = arm * ny
-                        bz = arm * nz
-                        force[j, 0] -= f[0]
-                        force[j, 1] -= f[1]
-                        force[j, 2] -= f[2]
-                        torque[j, 0] -= by * f[5] - bz * f[4]
-                        torque[j, 1] -= bz * f[3] - bx * f[5]
-                        torque[j, 2] -= bx * f[4] - by * f[3]
-                    thread_partner[tid, n_new] = partner
-                    thread_xi[tid, n_new, 0] = f[6]
-                    thread_xi[tid, n_new, 1] = f[7]
-                    thread_xi[tid, n_new, 2] = f[8]
-                    n_new += 1
-
-                # Walls: one spring slot per wall, 0 when not touching; written only if the row fits.
-                c0 = 0.0
-                c1 = 0.0
-                c2 = 0.0
-                p0 = 0.0
-                p1 = 0.0
-                p2 = 0.0
-                for wall in range(2):
-                    overlap, nx, ny, nz = _wall_geometry(wall, x0, x1, x2, ri, has_cylinder, cylinder_radius,
-                                                         has_plate, orifice_radius)
-                    if overlap > 0.0:
-                        ax, ay, az, f = _wall(wall_law, wall, si, ri, overlap, nx, ny, nz, vi0, vi1, vi2,
-                                              wi0, wi1, wi2, wall_xi[i, wall, 0], wall_xi[i, wall, 1],
-                                              wall_xi[i, wall, 2], spring_dt, clamp)
+                    si = species[i]
+                    ri = radius[si]
+                    x0 = pos[i, 0]
+                    x1 = pos[i, 1]
+                    x2 = pos[i, 2]
+                    vi0 = vel[i, 0]
+                    vi1 = vel[i, 1]
+                    vi2 = vel[i, 2]
+                    wi0 = omega[i, 0]
+                    wi1 = omega[i, 1]
+                    wi2 = omega[i, 2]
+                    fx = 0.0
+                    fy = 0.0
+                    fz = 0.0
+                    tx = 0.0
+                    ty = 0.0
+                    tz = 0.0
+                    n_hist = hist_count[i]
+                    n_new = 0
+                    for q in range(nbr_count[i]):
+                        j = nbr[i, q]
+                        sj = species[j]
+                        rj = radius[sj]
+                        rs = ri + rj
+                        dx = x0 - pos[j, 0]
+                        dy = x1 - pos[j, 1]
+                        dz = x2 - pos[j, 2]
+                        d2 = dx * dx + dy * dy + dz * dz
+                        if d2 >= rs * rs:
+                            continue
+                        partner = ids[j]
+                        s0 = 0.0
+                        s1 = 0.0
+                        s2 = 0.0
+                        for h in range(n_hist):
+                            if hist_partner[i, h] == partner:
+                                s0 = hist_xi[i, h, 0]
+                                s1 = hist_xi[i, h, 1]
+                                s2 = hist_xi[i, h, 2]
+                                break
+                        overlap, nx, ny, nz, ax, ay, az, f = _pair(
+                            dx, dy, dz, d2, ri, rj, pair_law[si, sj], vi0, vi1, vi2, wi0, wi1, wi2,
+                            vel[j, 0], vel[j, 1], vel[j, 2], omega[j, 0], omega[j, 1], omega[j, 2],
+                            s0, s1, s2, spring_dt, clamp)
                         fx += f[0]
                         fy += f[1]
                         fz += f[2]
                         tx += ay * f[5] - az * f[4]
                         ty += az * f[3] - ax * f[5]
                         tz += ax * f[4] - ay * f[3]
-                        if wall == 0:
-                            c0, c1, c2 = f[6], f[7], f[8]
-                        else:
-                            p0, p1, p2 = f[6], f[7], f[8]
+                        if not only_flagged:
+                            # Newton's third law; j's own lever arm a_j = (r_j − δ/2) n, torque a_j × (−F_t).
+                            arm = rj - 0.5 * overlap
+                            bx = arm * nx
+                            by = arm * ny
+                            bz = arm * nz
+                            force[j, 0] -= f[0]
+                            force[j, 1] -= f[1]
+                            force[j, 2] -= f[2]
+                            torque[j, 0] -= by * f[5] - bz * f[4]
+                            torque[j, 1] -= bz * f[3] - bx * f[5]
+                            torque[j, 2] -= bx * f[4] - by * f[3]
+                        thread_partner[tid, n_new] = partner
+                        thread_xi[tid, n_new, 0] = f[6]
+                        thread_xi[tid, n_new, 1] = f[7]
+                        thread_xi[tid, n_new, 2] = f[8]
+                        n_new += 1
 
-                if not only_flagged:
-                    force[i, 0] += fx
-                    force[i, 1] += fy
-                    force[i, 2] += fz
-                    torque[i, 0] += tx
-                    torque[i, 1] += ty
-                    torque[i, 2] += tz
-                if update_history:
-                    if n_new <= hist_cap:
-                        for h in range(n_new):
-                            hist_partner[i, h] = thread_partner[tid, h]
-                            hist_xi[i, h, 0] = thread_xi[tid, h, 0]
-                            hist_xi[i, h, 1] = thread_xi[tid, h, 1]
-                            hist_xi[i, h, 2] = thread_xi[tid, h, 2]
-                        hist_count[i] = n_new
-                        wall_xi[i, 0, 0] = c0
-                        wall_xi[i, 0, 1] = c1
-                        wall_xi[i, 0, 2] = c2
-                        wall_xi[i, 1, 0] = p0
-                        wall_xi[i, 1, 1] = p1
-                        wall_xi[i, 1, 2] = p2
-                        row_overflow[i] = 0
-                    else:
-                        row_overflow[i] = 1
-                        chunk_overflow += 1
+                    # Walls: one spring slot per wall, 0 when not touching; written only if the row fits.
+                    c0 = 0.0
+                    c1 = 0.0
+                    c2 = 0.0
+                    p0 = 0.0
+                    p1 = 0.0
+                    p2 = 0.0
+                    for wall in range(2):
+                        overlap, nx, ny, nz = _wall_geometry(wall, x0, x1, x2, ri, has_cylinder, cylinder_radius,
+                                                             has_plate, orifice_radius)
+                        if overlap > 0.0:
+                            ax, ay, az, f = _wall(wall_law, wall, si, ri, overlap, nx, ny, nz, vi0, vi1, vi2,
+                                                  wi0, wi1, wi2, wall_xi[i, wall, 0], wall_xi[i, wall, 1],
+                                                  wall_xi[i, wall, 2], spring_dt, clamp)
+                            fx += f[0]
+                            fy += f[1]
+                            fz += f[2]
+                            tx += ay * f[5] - az * f[4]
+                            ty += az * f[3] - ax * f[5]
+                            tz += ax * f[4] - ay * f[3]
+                            if wall == 0:
+                                c0, c1, c2 = f[6], f[7], f[8]
+                            else:
+                                p0, p1, p2 = f[6], f[7], f[8]
+
+                    if not only_flagged:
+                        force[i, 0] += fx
+                        force[i, 1] += fy
+                        force[i, 2] += fz
+                        torque[i, 0] += tx
+                        torque[i, 1] += ty
+                        torque[i, 2] += tz
+                    if update_history:
+                        if n_new <= hist_cap:
+                            for h in range(n_new):
+                                hist_partner[i, h] = thread_partner[tid, h]
+                                hist_xi[i, h, 0] = thread_xi[tid, h, 0]
+                                hist_xi[i, h, 1] = thread_xi[tid, h, 1]
+                                hist_xi[i, h, 2] = thread_xi[tid, h, 2]
+                            hist_count[i] = n_new
+                            wall_xi[i, 0, 0] = c0
+                            wall_xi[i, 0, 1] = c1
+                            wall_xi[i, 0, 2] = c2
+                            wall_xi[i, 1, 0] = p0
+                            wall_xi[i, 1, 1] = p1
+                            wall_xi[i, 1, 2] = p2
+                            row_overflow[i] = 0
+                        else:
+                            row_overflow[i] = 1
+                            chunk_overflow += 1
             overflow += chunk_overflow
     return overflow
 
