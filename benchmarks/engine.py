@@ -70,8 +70,9 @@ def settled_bed(n, silo_radius_rb=16.0, seed=1, log=print):
     """Positions and radii of a settled bed (cached in benchmarks/results/).
 
     Up to 20,000 particles: a jittered lattice with random species settles from rest. Larger
-    beds stack copies of the settled 20,000-particle bed and settle again. Settling stops when
-    E_kin < 1e-4 E_pot (or after 1.5 s for the first kind, 0.25 s for the second).
+    beds stack copies of the settled 20,000-particle bed (without the particles still bouncing
+    above its surface) and settle again. Settling stops when
+    E_kin < 1e-4 E_pot (or after 1.5 s for the first kind, 0.1 s for the second).
     """
     RESULTS.mkdir(exist_ok=True)
     path = RESULTS / f"bed_{n}_{silo_radius_rb:g}rb.npz"
@@ -87,11 +88,15 @@ def settled_bed(n, silo_radius_rb=16.0, seed=1, log=print):
         max_time = 1.5
     else:
         block_pos, block_radii = settled_bed(20_000, silo_radius_rb, seed, log)
-        height = block_pos[:, 2].max() + 2 * r_b
+        # the bed without the few particles still bouncing above its surface
+        top = np.quantile(block_pos[:, 2], 0.995)
+        keep = block_pos[:, 2] <= top
+        block_pos, block_radii = block_pos[keep], block_radii[keep]
+        height = top + 1.5 * r_b
         copies = int(np.ceil(n / len(block_pos)))
         pos = np.concatenate([block_pos + [0.0, 0.0, k * height] for k in range(copies)])[:n]
         radii = np.concatenate([block_radii] * copies)[:n]
-        max_time = 0.25
+        max_time = 0.1
     engine = sf.Engine(pos, radii=radii, species_table=species, material=material, walls=walls, dt=DT)
     _settle(engine, log, f"N={n}", max_time)
     np.savez(path, positions=engine.positions, radii=engine.radii)
@@ -123,7 +128,7 @@ def run_case(n, threads, steps, silo_radius_rb=16.0, log=print):
     rows.append(dict(n=n, threads=threads, phase="settled bed", psps=bed_psps, wall_s=bed_wall, steps=steps,
                      rebuilds=bed_rebuilds))
     engine.open_orifice()
-    engine.run(0.05)  # let the flow start
+    engine.run(0.02)  # let the flow start
     psps, wall, rebuilds = measure(engine, steps, chunk=max(steps // 10, 1))
     rows.append(dict(n=n, threads=threads, phase="discharge", psps=psps, wall_s=wall, steps=steps,
                      rebuilds=rebuilds, left=n - engine.n))

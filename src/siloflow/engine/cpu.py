@@ -155,7 +155,7 @@ def half_kick(st, p, n):
 def _forces_loop(pos, vel, omega, species, ids, force, torque, nbr, nbr_count, hist_partner, hist_xi,
                  hist_count, wall_xi, row_overflow, thread_partner, thread_xi, cell_start, layers, radius, mass,
                  pair_law, wall_law, gx, gy, gz, spring_dt, clamp, has_cylinder, cylinder_radius, has_plate,
-                 orifice_radius, n, update_history, only_flagged):
+                 orifice_radius, n, update_history, only_flagged, workers):
     hist_cap = hist_partner.shape[1]
     cells_per_layer = layers[0]
     n_layers = layers[1]
@@ -175,7 +175,6 @@ def _forces_loop(pos, vel, omega, species, ids, force, torque, nbr, nbr_count, h
     overflow = 0
     # Chunks differ in size (a bed below empty layers): deal them out round-robin, one worker
     # per thread, so that every thread gets its share of the bed.
-    workers = numba.get_num_threads()
     for colour in range(2):
         n_colour = (n_chunks - colour + 1) // 2
         for worker in prange(workers):
@@ -326,7 +325,8 @@ def compute_forces(st, p, n, update_history, only_flagged):
                         st.hist_partner, st.hist_xi, st.hist_count, st.wall_xi, st.row_overflow,
                         st.thread_partner, st.thread_xi, st.cell_start, st.layers, p.radius, p.mass, p.pair_law,
                         p.wall_law, p.gx, p.gy, p.gz, spring_dt, p.clamp_normal, p.has_cylinder,
-                        p.cylinder_radius, p.has_plate, p.orifice_radius, n, update_history, only_flagged)
+                        p.cylinder_radius, p.has_plate, p.orifice_radius, n, update_history, only_flagged,
+                        numba.get_num_threads())
 
 
 @_parallel

@@ -46,8 +46,8 @@ class Arrays(NamedTuple):
     cell_fill: np.ndarray    # (max_cells,) int32
     layers: np.ndarray       # (2,) int64: cells per z layer, number of z layers (of the last build)
     # per-thread row buffers for the history update
-    thread_partner: np.ndarray  # (threads, nbr_cap) int32
-    thread_xi: np.ndarray       # (threads, nbr_cap, 3)
+    thread_partner: np.ndarray  # (threads, nbr_cap + padding) int32
+    thread_xi: np.ndarray       # (threads, nbr_cap + padding, 3)
 
 
 class Params(NamedTuple):
@@ -89,8 +89,15 @@ def allocate(capacity: int, n_ids: int, hist_cap: int, nbr_cap: int) -> Arrays:
         hist_count=np.zeros(capacity, i32), wall_xi=np.zeros((capacity, N_WALLS, 3), f),
         nbr=np.zeros((capacity, nbr_cap), i32), nbr_count=np.zeros(capacity, i32),
         cell_start=np.zeros(max_cells + 1, i32), cell_fill=np.zeros(max_cells, i32), layers=np.zeros(2, np.int64),
-        thread_partner=np.zeros((threads, nbr_cap), i32), thread_xi=np.zeros((threads, nbr_cap, 3), f),
+        **thread_buffers(threads, nbr_cap),
     )
+
+
+def thread_buffers(threads: int, nbr_cap: int) -> dict:
+    """One row per thread for rebuilding a history row. Rows are padded by 128 bytes so that two
+    threads never write the same cache line (false sharing cost a factor of two)."""
+    return dict(thread_partner=np.zeros((threads, nbr_cap + 32), np.int32),
+                thread_xi=np.zeros((threads, nbr_cap + 6, 3)))
 
 
 def grow_history(arrays: Arrays, hist_cap: int) -> Arrays:
@@ -106,10 +113,8 @@ def grow_history(arrays: Arrays, hist_cap: int) -> Arrays:
 def grow_neighbours(arrays: Arrays, nbr_cap: int) -> Arrays:
     """A copy of ``arrays`` with ``nbr_cap`` neighbour slots per particle (the list must be rebuilt)."""
     capacity = arrays.nbr.shape[0]
-    threads = arrays.thread_partner.shape[0]
     return arrays._replace(nbr=np.zeros((capacity, nbr_cap), np.int32),
-                           thread_partner=np.zeros((threads, nbr_cap), np.int32),
-                           thread_xi=np.zeros((threads, nbr_cap, 3)))
+                           **thread_buffers(arrays.thread_partner.shape[0], nbr_cap))
 
 
 def memory_bytes(arrays: Arrays) -> int:
