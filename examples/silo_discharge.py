@@ -39,12 +39,12 @@ def main():
     print(f"N = {engine.n}, dt = {engine.dt:.3g} s, k_n(r_b, r_b) = {engine.table.k_n[0, 0]:.3g} N/m")
 
     start = time.perf_counter()
-    while engine.time < 2.0:
+    while engine.time < 1.5:
         engine.run(0.05)
         e = engine.energy()
         ratio = (e["kinetic_translational"] + e["kinetic_rotational"]) / e["gravitational"]
         print(f"settling  t = {engine.time:5.2f} s  E_kin/E_pot = {ratio:.1e}")
-        if ratio < 1e-5:
+        if ratio < 1e-4:
             break
 
     engine.open_orifice()
@@ -53,10 +53,9 @@ def main():
         engine.run(0.05)
         print(f"discharge t = {engine.time:5.2f} s  in silo {engine.n:5d}  "
               f"mass out {engine.removed_mass:.3f} kg")
-    rate = engine.removed_mass / args.duration
     wall = time.perf_counter() - start
-    print(f"mean outflow {rate:.2f} kg/s of {mass:.2f} kg; {engine.steps} steps in {wall:.0f} s "
-          f"({engine.steps * args.n / wall:.3g} particle-steps/s)")
+    print(f"{engine.removed_mass:.2f} kg of {mass:.2f} kg left in {args.duration} s (the first particles "
+          f"need ~0.17 s to fall to the outlet); {engine.steps} steps in {wall:.0f} s")
 
 
 if __name__ == "__main__":
