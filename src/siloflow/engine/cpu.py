@@ -40,6 +40,10 @@ from ..physics import rotation as _rotation
 _jit = numba.njit(cache=True, error_model="numpy")
 _inline = numba.njit(cache=True, error_model="numpy", inline="always")
 _parallel = numba.njit(cache=True, error_model="numpy", parallel=True)
+# The two functions that launch the force kernel are compiled at every start (about 5 s): their
+# cached build ran the force kernel at half the speed on two threads (measured with
+# benchmarks/engine.py, 20,000 particles; the kernels they call are cached).
+_per_start = numba.njit(error_model="numpy")
 contact_kinematics = _jit(_contact.contact_kinematics)
 contact_force = _jit(_contact.contact_force)
 advance_quaternion = _jit(_rotation.advance_quaternion)
@@ -309,7 +313,7 @@ def _forces_loop(pos, vel, omega, species, ids, force, torque, nbr, nbr_count, h
     return overflow
 
 
-@_jit
+@_per_start
 def compute_forces(st, p, n, update_history, only_flagged):
     """Total force and torque on every particle from its contacts, walls and gravity.
 
@@ -529,7 +533,7 @@ def rebuild(st, p, n):
                            p.radius, p.skin, n, nx, ny, nz)
 
 
-@_jit
+@_per_start
 def advance(st, p, n, n_steps):
     """Run up to ``n_steps`` time steps. Returns (status, steps completed, rebuilds).
 
