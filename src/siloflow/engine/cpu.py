@@ -80,6 +80,12 @@ def _pair(dx, dy, dz, d2, ri, rj, law, vi0, vi1, vi2, wi0, wi1, wi2, vj0, vj1, v
 
 
 @_inline
+def _torque(ax, ay, az, f):
+    """a × F_t for a lever arm a and a contact_force tuple f (F_t = f[3:6])."""
+    return ay * f[5] - az * f[4], az * f[3] - ax * f[5], ax * f[4] - ay * f[3]
+
+
+@_inline
 def _wall_geometry(wall, x, y, z, r, has_cylinder, cylinder_radius, has_plate, orifice_radius):
     if wall == 0:
         if has_cylinder:
@@ -235,24 +241,23 @@ def _forces_loop(pos, vel, omega, species, ids, force, torque, nbr, nbr_count, h
                             dx, dy, dz, d2, ri, rj, pair_law[si, sj], vi0, vi1, vi2, wi0, wi1, wi2,
                             vel[j, 0], vel[j, 1], vel[j, 2], omega[j, 0], omega[j, 1], omega[j, 2],
                             s0, s1, s2, spring_dt, clamp)
+                        t = _torque(ax, ay, az, f)
                         fx += f[0]
                         fy += f[1]
                         fz += f[2]
-                        tx += ay * f[5] - az * f[4]
-                        ty += az * f[3] - ax * f[5]
-                        tz += ax * f[4] - ay * f[3]
+                        tx += t[0]
+                        ty += t[1]
+                        tz += t[2]
                         if not only_flagged:
                             # Newton's third law; j's own lever arm a_j = (r_j − δ/2) n, torque a_j × (−F_t).
                             arm = rj - 0.5 * overlap
-                            bx = arm * nx
-                            by = arm * ny
-                            bz = arm * nz
+                            t = _torque(arm * nx, arm * ny, arm * nz, f)
                             force[j, 0] -= f[0]
                             force[j, 1] -= f[1]
                             force[j, 2] -= f[2]
-                            torque[j, 0] -= by * f[5] - bz * f[4]
-                            torque[j, 1] -= bz * f[3] - bx * f[5]
-                            torque[j, 2] -= bx * f[4] - by * f[3]
+                            torque[j, 0] -= t[0]
+                            torque[j, 1] -= t[1]
+                            torque[j, 2] -= t[2]
                         thread_partner[tid, n_new] = partner
                         thread_xi[tid, n_new, 0] = f[6]
                         thread_xi[tid, n_new, 1] = f[7]
@@ -273,12 +278,13 @@ def _forces_loop(pos, vel, omega, species, ids, force, torque, nbr, nbr_count, h
                             ax, ay, az, f = _wall(wall_law, wall, si, ri, overlap, nx, ny, nz, vi0, vi1, vi2,
                                                   wi0, wi1, wi2, wall_xi[i, wall, 0], wall_xi[i, wall, 1],
                                                   wall_xi[i, wall, 2], spring_dt, clamp)
+                            t = _torque(ax, ay, az, f)
                             fx += f[0]
                             fy += f[1]
                             fz += f[2]
-                            tx += ay * f[5] - az * f[4]
-                            ty += az * f[3] - ax * f[5]
-                            tz += ax * f[4] - ay * f[3]
+                            tx += t[0]
+                            ty += t[1]
+                            tz += t[2]
                             if wall == 0:
                                 c0, c1, c2 = f[6], f[7], f[8]
                             else:

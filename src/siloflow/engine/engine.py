@@ -11,7 +11,7 @@ import numba
 import numpy as np
 
 from ..geometry.silo import Silo
-from ..physics.parameters import WALL_NAMES, ContactTable, Material
+from ..physics.parameters import ContactTable, Material
 from ..physics.species import SpeciesTable
 from . import cpu
 from .state import Arrays, Params, allocate, grow_history, grow_neighbours, memory_bytes
@@ -429,4 +429,4 @@ class Engine:
         return {"neighbours": self._arrays.nbr.shape[1], "history": self._arrays.hist_partner.shape[1]}
 
 
-__all__ = ["Engine", "Contacts", "GRAVITY", "WALL_NAMES"]
+__all__ = ["Engine", "Contacts", "GRAVITY"]
