@@ -160,3 +160,37 @@ def test_arrays_are_returned_in_id_order(rng):
     assert engine._arrays.ids[:200].tolist() != list(range(200))  # internally sorted by cell
     np.testing.assert_array_equal(engine.positions, pos)
     np.testing.assert_array_equal(engine.radii, radii)
+
+
+def test_restored_state_continues_bitwise(rng):
+    """state() → from_state() mid-discharge, after removals and a size change: both runs agree exactly."""
+    engine = settling_silo(rng, n=400)
+    engine.step(6000)
+    shrink = engine.ids[::3]
+    engine.set_species(shrink, np.full(shrink.size, engine.species_table.count - 1))
+    engine.open_orifice()
+    engine.step(25000)
+    saved = engine.state()
+    assert engine.removed_count > 0 and len(saved.spring_pairs) > 50 and np.abs(saved.springs).max() > 0
+    restored = sf.Engine.from_state(saved, species_table=engine.species_table, material=engine.material,
+                                    walls=engine.walls)
+    assert restored.walls.orifice_open and restored.time == engine.time
+    for a, b in zip(state(engine), state(restored)):
+        np.testing.assert_array_equal(a, b)
+    engine.step(3000)
+    restored.step(3000)
+    assert restored.removed_count == engine.removed_count
+    np.testing.assert_array_equal(engine.ids, restored.ids)
+    for a, b in zip(state(engine), state(restored)):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_set_species_changes_masses_and_keeps_touching_springs(rng):
+    engine = settling_silo(rng, n=200)
+    engine.step(4000)
+    ids = engine.ids[:50]
+    engine.set_species(ids[::-1], np.arange(50)[::-1] % engine.species_table.count)
+    np.testing.assert_array_equal(engine.species[:50], np.arange(50) % engine.species_table.count)
+    np.testing.assert_allclose(engine.masses[:50], engine.species_table.mass[np.arange(50) % 7])
+    with pytest.raises(ValueError, match="index 9"):
+        engine.set_species([0], [9])

@@ -42,6 +42,45 @@ class Contacts:
     wall_spring: np.ndarray
 
 
+@dataclass(frozen=True, eq=False)
+class EngineState:
+    """Everything a run needs to continue exactly, by particle id and independent of the
+    neighbour list (SI units). Made by :meth:`Engine.state`, used by :meth:`Engine.from_state`.
+
+    ids (N,) int, species (N,) int, positions, velocities, angular_velocities (N, 3),
+    orientations (N, 4), forces, torques (N, 3) at the last evaluation; spring_pairs (M, 2)
+    (i < j ids) and springs (M, 3) the tangential springs as i sees them; wall_springs (N, 2, 3)
+    per particle and wall; steps (time = steps × dt), dt, id_count (ids issued), orifice_open,
+    removed_mass, removed_count, forces_from_half_step, neighbour_capacity, history_capacity.
+    """
+
+    ids: np.ndarray
+    species: np.ndarray
+    positions: np.ndarray
+    velocities: np.ndarray
+    angular_velocities: np.ndarray
+    orientations: np.ndarray
+    forces: np.ndarray
+    torques: np.ndarray
+    spring_pairs: np.ndarray
+    springs: np.ndarray
+    wall_springs: np.ndarray
+    steps: int
+    dt: float
+    id_count: int
+    orifice_open: bool
+    removed_mass: float
+    removed_count: int
+    forces_from_half_step: bool
+    neighbour_capacity: int
+    history_capacity: int
+
+    ARRAYS = ("ids", "species", "positions", "velocities", "angular_velocities", "orientations", "forces",
+              "torques", "spring_pairs", "springs", "wall_springs")
+    SCALARS = ("steps", "dt", "id_count", "orifice_open", "removed_mass", "removed_count",
+               "forces_from_half_step", "neighbour_capacity", "history_capacity")
+
+
 def table_fields(c: Contacts, kind: str):
     names = ("pairs", "pair_force", "pair_point", "pair_overlap", "pair_spring")
     if kind == "wall":
@@ -79,16 +118,16 @@ class Engine:
     force_dt            allow dt > t_c/5.
     neighbour_capacity, history_capacity   initial slots per particle for neighbours and for
                         contact springs; both grow by themselves when a particle needs more.
+    ids                 (N,) distinct non-negative particle ids; default 0 … N−1 in the order given.
 
-    Particle ids are 0 … N−1 in the order given; every array read from the engine is in
-    ascending id order.
+    Every array read from the engine is in ascending id order.
     """
 
     def __init__(self, positions, *, species=None, radii=None, species_table: SpeciesTable | None = None,
                  material: Material = Material(), walls: Silo | None = None, velocities=None,
                  angular_velocities=None, orientations=None, dt: float | None = None, skin: float | None = None,
                  gravity=GRAVITY, threads: int | None = None, force_dt: bool = False,
-                 neighbour_capacity: int = 16, history_capacity: int = 8):
+                 neighbour_capacity: int = 16, history_capacity: int = 8, ids=None):
         pos = np.asarray(positions, dtype=np.float64)
         if pos.ndim != 2 or pos.shape[1] != 3 or pos.shape[0] == 0:
             raise ValueError(f"positions: shape {pos.shape} should be (N, 3) with N >= 1")
@@ -145,7 +184,14 @@ class Engine:
         for name, value in (("neighbour_capacity", neighbour_capacity), ("history_capacity", history_capacity)):
             if int(value) != value or value < 1:
                 raise ValueError(f"{name} = {value!r} must be a positive integer")
-        self._arrays = allocate(capacity=n, n_ids=n, hist_cap=int(history_capacity), nbr_cap=int(neighbour_capacity))
+        if ids is None:
+            ids = np.arange(n)
+        ids = np.asarray(ids)
+        if ids.shape != (n,) or not np.issubdtype(ids.dtype, np.integer) or ids.min() < 0 \
+                or np.unique(ids).size != n:
+            raise ValueError(f"ids: {n} distinct non-negative integers are needed")
+        self._arrays = allocate(capacity=n, n_ids=int(ids.max()) + 1, hist_cap=int(history_capacity),
+                                nbr_cap=int(neighbour_capacity))
         a = self._arrays
         a.pos[:] = pos
         a.vel[:] = _as_vectors("velocities", velocities, n, 3)
@@ -159,8 +205,8 @@ class Engine:
                 raise ValueError("orientations: a quaternion is zero")
             a.quat[:] = q / norm[:, None]
         a.species[:] = species
-        a.ids[:] = np.arange(n, dtype=np.int32)
-        a.slot_of[:] = np.arange(n, dtype=np.int32)
+        a.ids[:] = ids
+        a.slot_of[ids] = np.arange(n, dtype=np.int32)
         self._n = n
         self.steps = 0
         self.rebuilds = 0
@@ -332,6 +378,86 @@ class Engine:
         a.force[slots] = m[:, None] * np.array([self._params.gx, self._params.gy, self._params.gz])
         self._rebuild()
 
+    def set_species(self, ids, species) -> None:
+        """Change the species (radius, mass, inertia) of particles, e.g. the paper's size reduction.
+
+        Contacts are kept where the particles still touch. Forces are re-evaluated at once with
+        the new radii and masses (springs are not advanced), as at set-up.
+        """
+        slots = self._slots_of(ids)
+        species = np.asarray(species).reshape(-1)
+        if species.shape != slots.shape or not np.issubdtype(species.dtype, np.integer):
+            raise ValueError(f"species: {slots.size} integer indices are needed, one per distinct id")
+        bad = species[(species < 0) | (species >= self.species_table.count)]
+        if bad.size:
+            raise ValueError(f"species: index {int(bad[0])} is not in the table of {self.species_table.count} species")
+        self._arrays.species[slots] = species[np.argsort(np.asarray(ids).reshape(-1))]  # slots are in id order
+        self._rebuild()
+        self._forces(update_history=False)
+
+    # ----------------------------------------------------------------- state
+    def state(self) -> EngineState:
+        """The full state, by id (see :class:`EngineState`).
+
+        The particles are first put back in id order and the neighbour list rebuilt, exactly as
+        :meth:`from_state` does, so that this run continued and a run restored from the returned
+        state sum every force in the same order and stay bitwise identical.
+        """
+        a, n = self._arrays, self._n
+        a.order[:n] = np.argsort(a.ids[:n], kind="stable")
+        cpu.permute(a, n)
+        self._rebuild()
+        counts = a.hist_count[:n]
+        filled = np.arange(a.hist_partner.shape[1])[None, :] < counts[:, None]
+        pairs = np.stack([np.repeat(a.ids[:n], counts), a.hist_partner[:n][filled]], axis=1).astype(np.int64)
+        order = np.lexsort((pairs[:, 1], pairs[:, 0]))
+        return EngineState(
+            ids=self.ids, species=self.species, positions=self.positions, velocities=self.velocities,
+            angular_velocities=self.angular_velocities, orientations=self.orientations, forces=self.forces,
+            torques=self.torques, spring_pairs=pairs[order], springs=a.hist_xi[:n][filled][order],
+            wall_springs=self._by_id(a.wall_xi), steps=self.steps, dt=self.dt, id_count=a.slot_of.shape[0],
+            orifice_open=self.walls.orifice_open, removed_mass=self.removed_mass, removed_count=self.removed_count,
+            forces_from_half_step=self._forces_from_half_step, neighbour_capacity=a.nbr.shape[1],
+            history_capacity=a.hist_partner.shape[1])
+
+    @classmethod
+    def from_state(cls, state: EngineState, *, species_table: SpeciesTable, material: Material = Material(),
+                   walls: Silo | None = None, gravity=GRAVITY, threads: int | None = None,
+                   skin: float | None = None) -> Engine:
+        """An engine that continues ``state`` exactly (same species table, material, walls and
+        gravity as the run that made it; the orifice is as it was then)."""
+        walls = dataclasses.replace(walls if walls is not None else Silo.none(), orifice_open=state.orifice_open)
+        engine = cls(state.positions, species=state.species, species_table=species_table, material=material,
+                     walls=walls, velocities=state.velocities, angular_velocities=state.angular_velocities,
+                     orientations=state.orientations, dt=state.dt, skin=skin, gravity=gravity, threads=threads,
+                     force_dt=True, neighbour_capacity=state.neighbour_capacity,
+                     history_capacity=state.history_capacity, ids=state.ids)
+        a, n = engine._arrays, engine._n
+        if a.slot_of.shape[0] < state.id_count:
+            a = engine._arrays = a._replace(slot_of=np.r_[a.slot_of, np.full(state.id_count - a.slot_of.shape[0],
+                                                                              -1, np.int32)])
+        slots = a.slot_of[np.asarray(state.ids)]
+        a.quat[slots] = state.orientations  # as stored, not renormalised
+        a.force[slots] = state.forces
+        a.torque[slots] = state.torques
+        a.wall_xi[slots] = state.wall_springs
+        pairs = np.asarray(state.spring_pairs, dtype=np.int64).reshape(-1, 2)
+        rows = a.slot_of[pairs[:, 0]]
+        order = np.argsort(rows, kind="stable")
+        rows = rows[order]
+        counts = np.bincount(rows, minlength=n)
+        if counts.max(initial=0) > a.hist_partner.shape[1]:
+            a = engine._arrays = grow_history(a, int(counts.max()))
+        column = np.arange(rows.size) - np.repeat(np.cumsum(counts) - counts, counts)
+        a.hist_partner[rows, column] = pairs[order, 1]
+        a.hist_xi[rows, column] = np.asarray(state.springs)[order]
+        a.hist_count[:n] = counts
+        engine.steps = int(state.steps)
+        engine.removed_mass = float(state.removed_mass)
+        engine.removed_count = int(state.removed_count)
+        engine._forces_from_half_step = bool(state.forces_from_half_step)
+        return engine
+
     # ----------------------------------------------------------------- reading
     @property
     def n(self) -> int:
@@ -429,4 +555,4 @@ class Engine:
         return {"neighbours": self._arrays.nbr.shape[1], "history": self._arrays.hist_partner.shape[1]}
 
 
-__all__ = ["Engine", "Contacts", "GRAVITY"]
+__all__ = ["Engine", "EngineState", "Contacts", "GRAVITY"]

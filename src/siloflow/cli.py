@@ -1,0 +1,230 @@
+"""Command line: ``siloflow run | info | config | export-vtu``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+from rich.console import Console
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+from . import __version__
+from .experiments import PRESETS, CheckpointError, ConfigError, RunError, SiloRun, load_config, run_directory_info
+from .io import list_snapshots, nearest_snapshot, read_snapshot, snapshot_to_vtu
+
+
+def _line(v: dict) -> str:
+    parts = [f"t = {v['time']:.4f} s", f"{v['psps'] / 1e6:.2f} M particle-steps/s", f"in silo {v['n_in_silo']}"]
+    if "W_f" in v:
+        parts.append(f"W_f {v['W_f']:.3g} kg/s")
+    if "ratio" in v:
+        parts.append(f"E_kin/E_pot {v['ratio']:.2e} (→ {v['threshold']:.0e})")
+    return " | ".join(parts)
+
+
+def _fraction(v: dict) -> float:
+    if "duration" in v:
+        return min(1.0, v["time"] / v["duration"])
+    ratio, threshold = v["ratio"], v["threshold"]
+    start = v.setdefault("start", max(ratio, threshold * 10))
+    if not math.isfinite(ratio) or ratio >= start:
+        return 0.0
+    return min(1.0, math.log(start / ratio) / math.log(start / threshold))
+
+
+class RichReporter:
+    """A progress bar per phase (settling: E_kin/E_pot on a log scale towards the threshold;
+    discharge: simulated time) with the speed, particles in the silo and W_f."""
+
+    def __init__(self, console: Console):
+        self.console = console
+        self.progress = Progress(TextColumn("[bold]{task.description:<20}"), BarColumn(), TimeElapsedColumn(),
+                                 TextColumn("ETA"), TimeRemainingColumn(), TextColumn("{task.fields[info]}"),
+                                 console=console, transient=False)
+        self.tasks: dict[str, int] = {}
+        self.starts: dict[str, float] = {}
+
+    def start(self, run):
+        self.progress.start()
+
+    def update(self, run, **v):
+        phase = v["phase"]
+        if phase not in self.tasks:
+            self.tasks[phase] = self.progress.add_task(phase, total=1000, info="")
+        if "ratio" in v and math.isfinite(v["ratio"]):  # progress from the highest ratio so far
+            v["start"] = self.starts[phase] = max(self.starts.get(phase, 0.0), v["ratio"], 10 * v["threshold"])
+        self.progress.update(self.tasks[phase], completed=1000 * _fraction(v), info=_line(v))
+
+    def event(self, message):
+        self.progress.console.print(message)
+
+    def stop(self):
+        self.progress.stop()
+
+
+class PlainReporter:
+    """For logs and pipes: one line per event and a progress line at most every ``every`` s."""
+
+    def __init__(self, stream=sys.stdout, every: float = 10.0):
+        self.stream, self.every, self.last = stream, every, -math.inf
+
+    def start(self, run):
+        pass
+
+    def update(self, run, **v):
+        now = time.monotonic()
+        if now - self.last >= self.every:
+            self.last = now
+            print(f"[{v['phase']}] {_line(v)}", file=self.stream, flush=True)
+
+    def event(self, message):
+        print(message, file=self.stream, flush=True)
+
+    def stop(self):
+        pass
+
+
+def _cmd_run(args) -> int:
+    if args.resume is not None:
+        directory = args.out if args.resume is True else Path(args.resume)
+        if directory is None:
+            raise RunError("--resume needs the run directory (--resume DIR or --out DIR --resume)")
+        if args.config is not None or args.preset is not None:
+            raise RunError("--resume continues a run with its own config.toml; do not pass CONFIG or --preset")
+        run = SiloRun.resume(directory, threads=args.threads)
+    else:
+        if args.out is None:
+            raise RunError("--out DIR is required (the run directory)")
+        if args.config is None and args.preset is None:
+            raise RunError("give a CONFIG file or --preset NAME (one of " + ", ".join(PRESETS) + ")")
+        config = load_config(args.config, args.preset)
+        run = SiloRun.create(config, args.out, force=args.force, threads=args.threads)
+    console = Console()
+    reporter = RichReporter(console) if console.is_terminal and not args.plain else PlainReporter()
+    summary = run.run(reporter)
+    print(f"results in {run.directory}: flow.csv, summary.json, snapshots.h5 "
+          f"({summary['steps']} steps, {summary['wall_time']:.1f} s of stepping)")
+    return 0
+
+
+def _cmd_info(args) -> int:
+    info = run_directory_info(args.directory)
+    config = info["config"]
+    status = info.get("status", {})
+    print(f"run        {info['directory']}")
+    print(f"config     preset {config.preset or '-'}: N = {config.particles.count}, R_c = "
+          f"{config.silo.cylinder_radius:g} m, R = {config.silo.orifice_radius:g} m, "
+          f"Y = {config.material.youngs_modulus:g} Pa, outlet {config.protocol.outlet_mode}")
+    if "resolved" in info:
+        print(f"time step  {info['resolved']['dt']:.4g} s (t_c = {info['resolved']['collision_time']:.4g} s)")
+    if status:
+        print(f"phase      {status.get('phase')} at t = {status.get('time', 0):.5g} s, {status.get('particles')} "
+              "particles")
+    print(f"flow rows  {info['flow_rows']}")
+    print(f"snapshots  {len(info.get('snapshots', []))}" + (f" ({info['snapshots_error']})"
+                                                             if "snapshots_error" in info else ""))
+    print(f"checkpoints {', '.join(info['checkpoints']) or 'none'}")
+    summary = info.get("summary")
+    if summary:
+        flow = summary["flow"]
+        if flow.get("steady"):
+            for key in ("W_f", "W_r", "phi_bulk", "v_s"):
+                print(f"{key:<10} {flow[key]['mean']:.4g} ± {flow[key]['uncertainty']:.2g} {flow[key]['unit']}")
+            print(f"window     {flow['window'][0]:.4g} – {flow['window'][1]:.4g} s after the opening "
+                  f"(stationary: {flow['stationary']})")
+        else:
+            print("flow       no steady window found")
+        for phase, s in summary["settling"].items():
+            print(f"{phase:<10} settled {s['settled']} in {s['duration']:.4g} s (E_kin/E_pot {s['ratio']:.2g})")
+    if args.json:
+        printable = {k: v for k, v in info.items() if k != "config"}
+        print(json.dumps(printable, indent=2, default=str))
+    return 0
+
+
+def _cmd_config(args) -> int:
+    if args.config is None and args.preset is None:
+        raise RunError("give a CONFIG file or --preset NAME (one of " + ", ".join(PRESETS) + ")")
+    print(load_config(args.config, args.preset).to_toml(), end="")
+    return 0
+
+
+def _cmd_export(args) -> int:
+    source = Path(args.source)
+    path = source / "snapshots.h5" if source.is_dir() else source
+    if not path.exists():
+        raise RunError(f"{path} does not exist")
+    entries = list_snapshots(path)
+    index = args.index if args.time is None else nearest_snapshot(path, args.time)
+    snapshot = read_snapshot(path, index)
+    out = Path(args.out) if args.out else path.with_name(f"snapshot-{snapshot.index:06d}.vtu")
+    if out.exists() and not args.force:
+        raise RunError(f"--out {out} exists; pass --force to overwrite it")
+    contacts = out.with_name(out.stem + "-contacts.vtu") if args.contacts else None
+    for written in snapshot_to_vtu(snapshot, out, contacts):
+        print(f"wrote {written} (snapshot {snapshot.index} of {len(entries)}, t = {snapshot.time:.6g} s, "
+              f"{snapshot.phase})")
+    return 0
+
+
+def _threads(value: str) -> int:
+    n = int(value)
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"--threads {value}: must be at least 1")
+    return n
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="siloflow", description="DEM of polydisperse granular flow out of a silo.")
+    p.add_argument("--version", action="version", version=f"siloflow {__version__}")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    run = sub.add_parser("run", help="run the protocol: gas, settle, size reduction, settle, discharge")
+    run.add_argument("config", nargs="?", help="TOML file (may start from a preset)")
+    run.add_argument("--preset", choices=sorted(PRESETS), help="start from a preset")
+    run.add_argument("--out", type=Path, help="run directory")
+    run.add_argument("--resume", nargs="?", const=True, metavar="DIR", help="continue the run in DIR (or --out)")
+    run.add_argument("--threads", type=_threads, help="CPU threads (default: all cores)")
+    run.add_argument("--force", action="store_true", help="overwrite an existing run in --out")
+    run.add_argument("--plain", action="store_true", help="plain log lines instead of a progress bar")
+    run.set_defaults(func=_cmd_run)
+
+    info = sub.add_parser("info", help="what a run directory holds: phase, summary, snapshots")
+    info.add_argument("directory", type=Path)
+    info.add_argument("--json", action="store_true", help="also print everything as JSON")
+    info.set_defaults(func=_cmd_info)
+
+    config = sub.add_parser("config", help="print the full configuration of a file or preset as TOML")
+    config.add_argument("config", nargs="?")
+    config.add_argument("--preset", choices=sorted(PRESETS))
+    config.set_defaults(func=_cmd_config)
+
+    export = sub.add_parser("export-vtu", help="write a snapshot as VTU for ParaView")
+    export.add_argument("source", help="run directory or snapshots.h5")
+    export.add_argument("--index", type=int, default=-1, help="snapshot index (default: the last)")
+    export.add_argument("--time", type=float, help="the snapshot nearest this time (s)")
+    export.add_argument("--out", help="output .vtu (default: next to the snapshot file)")
+    export.add_argument("--contacts", action="store_true", help="also write the contact network (lines)")
+    export.add_argument("--force", action="store_true", help="overwrite an existing output file")
+    export.set_defaults(func=_cmd_export)
+    return p
+
+
+def main(argv=None) -> int:
+    args = parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except (ConfigError, RunError, CheckpointError, ValueError) as error:
+        print(f"siloflow: error: {error}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("siloflow: interrupted; continue with `siloflow run --resume DIR`", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

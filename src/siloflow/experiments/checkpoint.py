@@ -1,0 +1,112 @@
+"""Checkpoints: the engine's full state and the run's own state in one verified file.
+
+A checkpoint is an uncompressed ``.npz`` (a zip of ``.npy`` arrays) holding the arrays of an
+:class:`~siloflow.engine.EngineState` (contact springs by particle id, so it does not depend on the
+neighbour list), a JSON record (engine scalars, protocol phase, counters, RNG state) and a SHA-256
+digest of all of it. It is written to a temporary name, flushed to disk and renamed, so a crash
+leaves either the old file set or the new one; a truncated or altered file fails the zip CRC or
+the digest and is refused. The newest ``keep`` checkpoints are kept.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import zipfile
+from pathlib import Path
+
+import numpy as np
+
+from ..engine import EngineState
+
+FORMAT = "siloflow.checkpoint"
+VERSION = 1
+PATTERN = "checkpoint-*.npz"
+
+
+class CheckpointError(ValueError):
+    """A checkpoint that cannot be used; the message names the file and the reason."""
+
+
+def _digest(meta: str, arrays: dict[str, np.ndarray]) -> str:
+    h = hashlib.sha256(meta.encode())
+    for name in sorted(arrays):
+        a = np.ascontiguousarray(arrays[name])
+        h.update(f"{name}:{a.dtype.str}:{a.shape}".encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
+
+
+def _fsync_directory(directory: Path) -> None:
+    try:
+        fd = os.open(directory, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def write_checkpoint(directory: str | Path, state: EngineState, run: dict, keep: int = 2) -> Path:
+    """Write ``state`` and the JSON-ready ``run`` record atomically; delete all but the newest
+    ``keep`` checkpoints. Returns the new file."""
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    arrays = {name: np.asarray(getattr(state, name)) for name in EngineState.ARRAYS}
+    engine = {name: getattr(state, name) for name in EngineState.SCALARS}
+    meta = json.dumps({"format": FORMAT, "version": VERSION, "engine": engine, "run": run})
+    path = directory / f"checkpoint-{state.steps:012d}.npz"
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "wb") as f:
+        np.savez(f, meta=np.array(meta), sha256=np.array(_digest(meta, arrays)), **arrays)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+    _fsync_directory(directory)
+    for old in sorted(directory.glob(PATTERN))[:-keep]:
+        old.unlink()
+    return path
+
+
+def read_checkpoint(path: str | Path) -> tuple[EngineState, dict]:
+    """The engine state and run record of a checkpoint; CheckpointError if it is damaged."""
+    path = Path(path)
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            contents = {name: data[name] for name in data.files}
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as error:
+        raise CheckpointError(f"checkpoint {path} is truncated or corrupt ({error})") from None
+    missing = [k for k in ("meta", "sha256", *EngineState.ARRAYS) if k not in contents]
+    if missing:
+        raise CheckpointError(f"checkpoint {path} is incomplete (no {missing[0]})")
+    meta = str(contents.pop("meta"))
+    digest = str(contents.pop("sha256"))
+    if _digest(meta, contents) != digest:
+        raise CheckpointError(f"checkpoint {path} is corrupt (its SHA-256 does not match)")
+    record = json.loads(meta)
+    if record.get("format") != FORMAT or record.get("version") != VERSION:
+        raise CheckpointError(f"checkpoint {path} is not a version-{VERSION} siloflow checkpoint")
+    return EngineState(**contents, **record["engine"]), record["run"]
+
+
+def checkpoints(directory: str | Path) -> list[Path]:
+    """Checkpoint files in ``directory``, oldest first."""
+    return sorted(Path(directory).glob(PATTERN))
+
+
+def latest_checkpoint(directory: str | Path) -> tuple[Path, EngineState, dict, list[str]]:
+    """The newest usable checkpoint in ``directory``, and one line for each newer one that was
+    refused (those files are renamed ``*.corrupt`` and kept, never deleted)."""
+    refused = []
+    for path in reversed(checkpoints(directory)):
+        try:
+            state, run = read_checkpoint(path)
+        except CheckpointError as error:
+            refused.append(str(error))
+            path.rename(path.with_name(path.name + ".corrupt"))
+            continue
+        return path, state, run, refused
+    reason = f"; refused: {refused[0]}" if refused else ""
+    raise CheckpointError(f"no usable checkpoint in {directory}{reason}")

@@ -1,0 +1,314 @@
+"""Run configuration: a TOML file (or a preset) validated into typed models (SI units).
+
+Every default is the paper's value from SPEC; a preset changes a few of them, a file can start
+from a preset (``preset = "small"``) and override any key. Bad input raises :class:`ConfigError`
+with one line naming the key and the value.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import tomllib
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+import tomli_w
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from ..geometry.silo import Silo
+from ..physics.parameters import ContactTable, Material
+from ..physics.species import PAPER_BIG_RADIUS, STEEL_DENSITY, SpeciesTable
+
+R_B = PAPER_BIG_RADIUS  # r_b = 1/64 m
+GAS_GAP = 0.1  # gas lattice spacing 2 r (1 + GAS_GAP); jitter ±GAS_GAP r per axis keeps spheres apart
+MAX_GAS_SOLID_FRACTION = (4.0 / 3.0 * math.pi) / (2.0 * (1.0 + GAS_GAP)) ** 3  # every lattice site filled
+
+
+class ConfigError(ValueError):
+    """A configuration that cannot run; the message is one line naming the key and its value."""
+
+
+class _Section(BaseModel):
+    model_config = ConfigDict(extra="forbid", strict=True, frozen=True)
+
+
+class ParticlesConfig(_Section):
+    """N particles of r_b in the gas, reduced to a table of species (SPEC §1, §5)."""
+    count: int = Field(393_216, gt=0, description="N")
+    big_radius: float = Field(R_B, gt=0, description="r_b (m), the gas radius and the largest species")
+    species_count: int = Field(7, ge=1, description="species evenly spaced from r_b to smallest_fraction r_b")
+    smallest_fraction: float = Field(9.0 / 16.0, gt=0, le=1)
+    radii: list[float] | None = Field(None, min_length=1, description="explicit species radii (m); overrides the three above")
+    density: float = Field(STEEL_DENSITY, gt=0, description="ρ_p (kg/m^3)")
+
+    def species_table(self) -> SpeciesTable:
+        if self.radii is not None:
+            return SpeciesTable(tuple(sorted(self.radii, reverse=True)), self.density)
+        return SpeciesTable.paper(self.big_radius, self.species_count, self.smallest_fraction, self.density)
+
+
+class MaterialConfig(_Section):
+    """Contact-law constants (SPEC §2); see :class:`siloflow.Material`."""
+    youngs_modulus: float = Field(120e9, gt=0, description="Y (Pa)")
+    restitution: float = Field(0.88, gt=0, le=1)
+    friction: float = Field(0.5, ge=0)
+    wall_friction: float | None = Field(None, ge=0, description="default: friction")
+    impact_velocity: float = Field(2.77, gt=0, description="V_c (m/s)")
+    normal_stiffness: float | None = Field(None, gt=0, description="one k_n (N/m) for all contacts instead of Hertz")
+    tangential_ratio: float = Field(2.0 / 7.0, ge=0)
+    tangential_damping_ratio: float = Field(0.1, ge=0)
+    clamp_normal: bool = False
+
+    def material(self) -> Material:
+        return Material(**self.model_dump())
+
+
+class SiloConfig(_Section):
+    """Cylinder of radius R_c, bottom plate at z = 0 with an orifice of radius R (SPEC §4)."""
+    cylinder_radius: float = Field(64 * R_B, gt=0, description="R_c (m)")
+    orifice_radius: float = Field(12 * R_B, gt=0, description="R (m)")
+    outlet_depth: float = Field(10 * R_B, gt=0, description="particles leave below z = -outlet_depth (m)")
+    height: float | None = Field(None, gt=0, description="cylinder height (m); default unbounded")
+
+    def silo(self) -> Silo:
+        return Silo(cylinder_radius=self.cylinder_radius, orifice_radius=self.orifice_radius,
+                    orifice_open=False, outlet_z=-self.outlet_depth)
+
+
+class ProtocolConfig(_Section):
+    """The paper's protocol (SPEC §5): gas, settle, size reduction, settle, discharge."""
+    gas_solid_fraction: float = Field(0.2, gt=0, le=MAX_GAS_SOLID_FRACTION,
+                                      description="solid fraction of the initial gas")
+    gas_speed: float = Field(0.1, ge=0, description="standard deviation of each initial velocity component (m/s)")
+    settle_threshold: float = Field(1e-6, gt=0, description="settled when E_kin < threshold × E_pot")
+    settle_max_time: float = Field(10.0, gt=0, description="give up settling after this long (s)")
+    discharge_duration: float = Field(5.0, gt=0, description="simulated discharge time (s)")
+    outlet_mode: Literal["remove", "reinsert"] = "remove"
+
+
+class NumericsConfig(_Section):
+    """Time step (SPEC §3), neighbour skin, gravity."""
+    dt: float | None = Field(None, gt=0, description="Δt (s); default dt_fraction × t_c")
+    dt_fraction: float = Field(1.0 / 50.0, gt=0)
+    skin: float | None = Field(None, gt=0, description="Verlet skin (m); default 0.2 r_min")
+    gravity: float = Field(10.0, gt=0, description="g (m/s^2) along -z")
+    force_dt: bool = Field(False, description="run even when Δt > t_c/5")
+
+
+class MeasurementsConfig(_Section):
+    """Flow measurements (SPEC §6)."""
+    interval: float = Field(0.01, gt=0, description="one row of flow.csv, the W_f bin (s)")
+    surface_window: int = Field(5, ge=2, description="rows in the fit of the free-surface height that gives v_s")
+    bulk_slab_offset: float = Field(2 * R_B, ge=0, description="top of the φ_bulk slab below the free surface (m)")
+    bulk_slab_thickness: float = Field(6 * R_B, gt=0, description="thickness of the φ_bulk slab (m)")
+    steady_blocks: int = Field(5, ge=2, description="blocks for the block-average uncertainties")
+
+
+class OutputConfig(_Section):
+    """What is written and how often (intervals are rounded to whole measurement intervals)."""
+    snapshot_interval: float = Field(0.1, ge=0, description="snapshots during the discharge (s); 0: phase ends only")
+    checkpoint_interval: float = Field(0.1, gt=0, description="simulated time between checkpoints (s)")
+    keep_checkpoints: int = Field(2, ge=1)
+    snapshot_contacts: bool = True
+
+
+class Config(_Section):
+    preset: str | None = None
+    seed: int = Field(1, ge=0, description="seed of the run's random numbers")
+    particles: ParticlesConfig = ParticlesConfig()
+    material: MaterialConfig = MaterialConfig()
+    silo: SiloConfig = SiloConfig()
+    protocol: ProtocolConfig = ProtocolConfig()
+    numerics: NumericsConfig = NumericsConfig()
+    measurements: MeasurementsConfig = MeasurementsConfig()
+    output: OutputConfig = OutputConfig()
+
+    @model_validator(mode="after")
+    def _consistent(self):
+        p, s = self.particles, self.silo
+        if p.radii is not None:
+            bad = [r for r in p.radii if not (math.isfinite(r) and r > 0)]
+            if bad:
+                raise ValueError(f"particles.radii contains {bad[0]!r}: radii must be positive (m)")
+            if len(set(p.radii)) != len(p.radii):
+                raise ValueError(f"particles.radii = {p.radii!r}: radii must be distinct")
+        r_gas = self.gas_radius
+        if gas_sites_per_layer(r_gas, s.cylinder_radius) == 0:
+            raise ValueError(f"particles of radius {r_gas!r} m do not fit in silo.cylinder_radius = "
+                             f"{s.cylinder_radius!r} m")
+        if s.orifice_radius >= s.cylinder_radius:
+            raise ValueError(f"silo.orifice_radius = {s.orifice_radius!r} m must be smaller than "
+                             f"silo.cylinder_radius = {s.cylinder_radius!r} m")
+        height = gas_height(p.count, r_gas, s.cylinder_radius, self.protocol.gas_solid_fraction)
+        if s.height is not None and height > s.height:
+            raise ValueError(f"particles.count = {p.count} cannot fit: the gas needs {height:.3g} m, "
+                             f"silo.height = {s.height!r} m")
+        table = ContactTable.build(self.species_table(), self.material.material())
+        t_c = table.collision_time()
+        dt = self.time_step(table)
+        key = "numerics.dt" if self.numerics.dt is not None else "numerics.dt_fraction"
+        value = self.numerics.dt if self.numerics.dt is not None else self.numerics.dt_fraction
+        if dt > t_c / 5 and not self.numerics.force_dt:
+            raise ValueError(f"{key} = {value!r} gives Δt = {dt:.3g} s > t_c/5 = {t_c / 5:.3g} s, unstable "
+                             "(set numerics.force_dt = true to run anyway)")
+        rows = {"measurements.interval": self.measurements.interval,
+                "protocol.discharge_duration": self.protocol.discharge_duration,
+                "protocol.settle_max_time": self.protocol.settle_max_time}
+        for name, value in rows.items():
+            if value < dt:
+                raise ValueError(f"{name} = {value!r} s is shorter than the time step {dt:.3g} s")
+        return self
+
+    # ------------------------------------------------------------- derived values
+    @property
+    def gas_radius(self) -> float:
+        """Radius of every particle in the gas: the largest species."""
+        return max(self.species_table().radius)
+
+    def species_table(self) -> SpeciesTable:
+        return self.particles.species_table()
+
+    def contact_table(self) -> ContactTable:
+        return ContactTable.build(self.species_table(), self.material.material())
+
+    def time_step(self, table: ContactTable | None = None) -> float:
+        if self.numerics.dt is not None:
+            return float(self.numerics.dt)
+        return (table or self.contact_table()).time_step(self.numerics.dt_fraction)
+
+    def steps(self, interval: float) -> int:
+        """Whole time steps in ``interval`` (at least one)."""
+        return max(1, int(round(interval / self.time_step())))
+
+    def resolved(self) -> dict:
+        """Every derived value a reader of the results needs (JSON-ready, SI units)."""
+        table = self.contact_table()
+        species = self.species_table()
+        dt = self.time_step(table)
+        return {
+            "species": {"radius": list(species.radius), "mass": species.mass.tolist(),
+                        "inertia": species.inertia.tolist(), "density": species.density,
+                        "median_radius": species.median_radius},
+            "contact": {name: getattr(table, name).tolist() for name in
+                        ("k_n", "gamma_n", "k_t", "gamma_t", "mu", "wall_k_n", "wall_gamma_n", "wall_k_t",
+                         "wall_gamma_t", "wall_mu")},
+            "collision_time": table.collision_time(), "dt": dt,
+            "steps_per_row": self.steps(self.measurements.interval),
+            "gas_radius": self.gas_radius,
+            "gas_height": gas_height(self.particles.count, self.gas_radius, self.silo.cylinder_radius,
+                                     self.protocol.gas_solid_fraction),
+            "t_d": math.sqrt(2 * species.radius[0] / self.numerics.gravity),
+            "units": "SI (m, kg, s, N, Pa)",
+        }
+
+    def to_toml(self) -> str:
+        return tomli_w.dumps(self.model_dump(exclude_none=True))
+
+
+def gas_sites_per_layer(radius: float, cylinder_radius: float) -> int:
+    """Lattice sites of the gas in one horizontal layer of the cylinder."""
+    return len(gas_layer(radius, cylinder_radius))
+
+
+def gas_layer(radius: float, cylinder_radius: float):
+    """(x, y) of the gas lattice sites in one layer: spacing 2 r (1 + GAS_GAP), kept far enough
+    from the wall that the jitter cannot push a sphere into it."""
+    spacing = 2 * radius * (1 + GAS_GAP)
+    reach = cylinder_radius - radius * (1 + math.sqrt(2) * GAS_GAP)
+    if reach < 0:
+        return np.zeros((0, 2))
+    ticks = np.arange(-math.floor(reach / spacing), math.floor(reach / spacing) + 1) * spacing
+    x, y = np.meshgrid(ticks, ticks, indexing="ij")
+    inside = np.hypot(x, y) <= reach
+    return np.stack([x[inside], y[inside]], axis=1)
+
+
+def gas_height(count: int, radius: float, cylinder_radius: float, solid_fraction: float) -> float:
+    """Top of the gas column (m) for ``count`` spheres at ``solid_fraction`` of the lattice."""
+    sites = gas_sites_per_layer(radius, cylinder_radius)
+    if sites == 0:
+        return math.inf
+    fill = solid_fraction / MAX_GAS_SOLID_FRACTION
+    layers = math.ceil(count / (fill * sites))
+    return radius * (1 + GAS_GAP) + (layers - 1) * 2 * radius * (1 + GAS_GAP) + radius
+
+
+# ------------------------------------------------------------------ presets (SPEC §9)
+PRESETS: dict[str, dict] = {
+    "tiny": {
+        "particles": {"count": 2000},
+        "material": {"youngs_modulus": 1.2e8},
+        "silo": {"cylinder_radius": 10 * R_B, "orifice_radius": 4.5 * R_B},
+        "protocol": {"gas_solid_fraction": 0.38, "discharge_duration": 0.6, "settle_max_time": 3.0},
+        "output": {"snapshot_interval": 0.05, "checkpoint_interval": 0.1},
+    },
+    "small": {
+        "particles": {"count": 30_000},
+        "material": {"youngs_modulus": 1.2e9},
+        "silo": {"cylinder_radius": 20 * R_B, "orifice_radius": 6 * R_B},
+        "protocol": {"gas_solid_fraction": 0.3, "discharge_duration": 2.0, "settle_max_time": 4.0},
+        "output": {"snapshot_interval": 0.05, "checkpoint_interval": 0.1},
+    },
+    "paper": {
+        "protocol": {"discharge_duration": 5.0},
+        "measurements": {"interval": 0.005},
+        "output": {"snapshot_interval": 0.05, "checkpoint_interval": 0.05},
+    },
+}
+
+
+def _merge(base: dict, top: dict) -> dict:
+    out = copy.deepcopy(base)
+    for key, value in top.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = _merge(out[key], value)
+        else:
+            out[key] = value
+    return out
+
+
+def _one_line(error: ValidationError, source: str) -> str:
+    e = error.errors()[0]
+    msg = e["msg"].removeprefix("Value error, ")
+    if not e["loc"]:
+        return f"{source}: {msg}"
+    key = ".".join(str(x) for x in e["loc"])
+    if e["type"] == "extra_forbidden":
+        return f"{source}: unknown key {key} (= {e['input']!r})"
+    if e["type"] == "missing":
+        return f"{source}: {key} is missing"
+    return f"{source}: {key} = {e['input']!r}: {msg}"
+
+
+def config_from_dict(data: dict, source: str = "config", preset: str | None = None) -> Config:
+    """Validate ``data`` on top of its preset (``preset`` argument or key)."""
+    data = dict(data)
+    named = data.get("preset")
+    if preset is not None and named is not None and named != preset:
+        raise ConfigError(f"{source}: preset = {named!r} conflicts with --preset {preset}")
+    name = preset or named
+    if name is not None:
+        if name not in PRESETS:
+            raise ConfigError(f"{source}: preset = {name!r} is not one of {', '.join(PRESETS)}")
+        data = _merge(PRESETS[name], data)
+        data["preset"] = name
+    try:
+        return Config.model_validate(data)
+    except ValidationError as error:
+        raise ConfigError(_one_line(error, source)) from None
+
+
+def load_config(path: str | Path | None = None, preset: str | None = None) -> Config:
+    """A config from a TOML file, a preset, or a file that starts from a preset."""
+    if path is None:
+        return config_from_dict({}, "config", preset)
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"config file {str(path)!r} does not exist") from None
+    except tomllib.TOMLDecodeError as error:
+        raise ConfigError(f"{path}: not valid TOML ({error})") from None
+    return config_from_dict(data, str(path), preset)

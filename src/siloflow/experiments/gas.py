@@ -1,0 +1,65 @@
+"""Initial conditions and particle placement: the granular gas (SPEC §5.1) and drops on the pile."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .config import GAS_GAP, MAX_GAS_SOLID_FRACTION, gas_layer
+
+
+def granular_gas(count: int, radius: float, cylinder_radius: float, solid_fraction: float, speed: float,
+                 rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """``count`` non-overlapping spheres of ``radius`` at random in the cylinder, above z = 0.
+
+    Sites of a cubic lattice of spacing a = 2 r (1 + g), g = GAS_GAP, filled at random with
+    probability φ / φ_lattice (φ_lattice = (4/3 π r³)/a³, every site filled) from the bottom up;
+    each centre is jittered uniformly by less than g r per axis, so two centres stay at least
+    a − 2 g r = 2 r apart and no sphere touches the wall or the plate. Velocities are normal
+    with standard deviation ``speed`` per component (m/s). Vectorised: O(N) for any N.
+    Returns positions and velocities, (N, 3) each.
+    """
+    if not 0 < solid_fraction <= MAX_GAS_SOLID_FRACTION:
+        raise ValueError(f"gas solid fraction {solid_fraction!r} must be in (0, {MAX_GAS_SOLID_FRACTION:.3f}]")
+    layer = gas_layer(radius, cylinder_radius)
+    if len(layer) == 0:
+        raise ValueError(f"spheres of radius {radius!r} m do not fit in a cylinder of radius {cylinder_radius!r} m")
+    spacing = 2 * radius * (1 + GAS_GAP)
+    fill = solid_fraction / MAX_GAS_SOLID_FRACTION
+    layers = math.ceil(count / (fill * len(layer)))
+    sites = layers * len(layer)
+    chosen = np.sort(rng.choice(sites, size=count, replace=False))
+    level, site = np.divmod(chosen, len(layer))
+    z0 = radius * (1 + GAS_GAP)
+    positions = np.column_stack([layer[site], z0 + spacing * level])
+    positions += rng.uniform(-1.0, 1.0, positions.shape) * (0.999 * GAS_GAP * radius)
+    velocities = rng.normal(0.0, speed, positions.shape) if speed > 0 else np.zeros_like(positions)
+    return positions, velocities
+
+
+def drop_on_pile(positions: np.ndarray, radii: np.ndarray, new_radii: np.ndarray, cylinder_radius: float,
+                 rng: np.random.Generator, z_min: float = 0.0) -> np.ndarray:
+    """Positions for new spheres placed one by one at random (x, y) in the cylinder, each as low
+    as it can be without touching a sphere already there (resting on the pile, SPEC §4 reinsert).
+
+    For a new sphere of radius r at (x, y): z = max over spheres j with horizontal distance
+    d_j < r + r_j of z_j + √((r + r_j)² − d_j²), and at least z_min + r; then 1e-3 r higher.
+    """
+    pos = np.asarray(positions, dtype=float)
+    rad = np.asarray(radii, dtype=float)
+    out = np.empty((len(new_radii), 3))
+    for k, r in enumerate(np.asarray(new_radii, dtype=float)):
+        reach = cylinder_radius - r
+        rho = reach * math.sqrt(rng.uniform())
+        angle = rng.uniform(0, 2 * math.pi)
+        x, y = rho * math.cos(angle), rho * math.sin(angle)
+        d2 = (pos[:, 0] - x) ** 2 + (pos[:, 1] - y) ** 2
+        touch = d2 < (rad + r) ** 2
+        z = z_min + r
+        if np.any(touch):
+            z = max(z, float(np.max(pos[touch, 2] + np.sqrt((rad[touch] + r) ** 2 - d2[touch]))))
+        out[k] = x, y, z + 1e-3 * r
+        pos = np.vstack([pos, out[k]])
+        rad = np.append(rad, r)
+    return out

@@ -1,0 +1,105 @@
+"""Configuration: presets, overrides, and one clear line for each kind of bad input."""
+
+import subprocess
+import sys
+
+import pytest
+
+from siloflow.experiments import PRESETS, ConfigError, config_from_dict, load_config
+from siloflow.experiments.config import R_B
+
+
+@pytest.mark.parametrize("name, dt", [("tiny", 1.0e-5), ("small", 4.0e-6), ("paper", 6.3e-7)])
+def test_presets_give_the_spec_time_steps(name, dt):
+    config = load_config(preset=name)
+    assert config.preset == name
+    assert config.time_step() == pytest.approx(dt, rel=0.02)
+    resolved = config.resolved()
+    assert len(resolved["species"]["radius"]) == 7 and resolved["species"]["radius"][0] == R_B
+    assert resolved["contact"]["k_n"][0][0] > 0
+
+
+def test_paper_preset_is_the_paper():
+    c = load_config(preset="paper")
+    assert c.particles.count == 393_216 and c.silo.cylinder_radius == 64 * R_B
+    assert c.material.youngs_modulus == 120e9 and c.material.restitution == 0.88 and c.material.friction == 0.5
+    assert c.protocol.settle_threshold == 1e-6 and c.protocol.outlet_mode == "remove"
+    assert c.species_table().radius[-1] == pytest.approx(9 / 16 * R_B)
+
+
+def test_a_file_starts_from_a_preset_and_overrides_keys(tmp_path):
+    path = tmp_path / "run.toml"
+    path.write_text('preset = "small"\nseed = 7\n[particles]\ncount = 1234\n[silo]\norifice_radius = 0.08\n')
+    c = load_config(path)
+    assert (c.particles.count, c.seed, c.silo.orifice_radius) == (1234, 7, 0.08)
+    assert c.material.youngs_modulus == PRESETS["small"]["material"]["youngs_modulus"]
+    assert load_config(path).to_toml() == c.to_toml()
+    again = tmp_path / "again.toml"
+    again.write_text(c.to_toml())
+    assert load_config(again) == c
+
+
+def test_explicit_radii_table(tmp_path):
+    c = config_from_dict({"particles": {"radii": [0.005, 0.01]}}, preset="tiny")
+    assert c.species_table().radius == (0.01, 0.005) and c.gas_radius == 0.01
+
+
+BAD = [
+    ({"particles": {"cont": 3}}, "unknown key particles.cont"),
+    ({"colour": "red"}, "unknown key colour"),
+    ({"particles": {"count": "3000"}}, "particles.count = '3000'"),
+    ({"particles": {"count": 2.5}}, "particles.count = 2.5"),
+    ({"material": {"clamp_normal": "yes"}}, "material.clamp_normal = 'yes'"),
+    ({"particles": {"count": 0}}, "particles.count = 0"),
+    ({"particles": {"big_radius": -0.01}}, "particles.big_radius = -0.01"),
+    ({"particles": {"density": 0.0}}, "particles.density = 0.0"),
+    ({"material": {"youngs_modulus": -1.0}}, "material.youngs_modulus = -1.0"),
+    ({"material": {"restitution": 1.5}}, "material.restitution = 1.5"),
+    ({"material": {"friction": -0.1}}, "material.friction = -0.1"),
+    ({"silo": {"orifice_radius": 0.2}}, "silo.orifice_radius = 0.2 m must be smaller than silo.cylinder_radius"),
+    ({"silo": {"cylinder_radius": 0.01}}, "do not fit in silo.cylinder_radius = 0.01"),
+    ({"particles": {"radii": [0.2, 0.1]}}, "do not fit in silo.cylinder_radius"),
+    ({"particles": {"radii": [0.01, 0.01]}}, "particles.radii = [0.01, 0.01]: radii must be distinct"),
+    ({"silo": {"height": 0.5}}, "particles.count = 2000 cannot fit"),
+    ({"numerics": {"dt": 1e-3}}, "numerics.dt = 0.001 gives"),
+    ({"numerics": {"dt_fraction": 0.5}}, "numerics.dt_fraction = 0.5 gives"),
+    ({"protocol": {"outlet_mode": "recycle"}}, "protocol.outlet_mode = 'recycle'"),
+    ({"protocol": {"gas_solid_fraction": 0.6}}, "protocol.gas_solid_fraction = 0.6"),
+    ({"measurements": {"interval": 1e-7}}, "measurements.interval = 1e-07 s is shorter than the time step"),
+    ({"preset": "huge"}, "preset = 'huge' conflicts"),
+]
+
+
+@pytest.mark.parametrize("data, message", BAD, ids=[m for _, m in BAD])
+def test_bad_input_is_refused_in_one_line_naming_the_key(data, message):
+    with pytest.raises(ConfigError) as error:
+        config_from_dict(data, "run.toml", preset="tiny")
+    text = str(error.value)
+    assert "\n" not in text and text.startswith("run.toml: ")
+    assert message in text
+
+
+def test_unknown_preset_and_broken_files(tmp_path):
+    with pytest.raises(ConfigError, match="preset = 'huge' is not one of tiny, small, paper"):
+        config_from_dict({"preset": "huge"})
+    broken = tmp_path / "broken.toml"
+    broken.write_text("[particles\ncount = 3")
+    with pytest.raises(ConfigError, match="not valid TOML"):
+        load_config(broken)
+    with pytest.raises(ConfigError, match="does not exist"):
+        load_config(tmp_path / "missing.toml")
+
+
+def test_cli_bad_config_leaves_existing_output_alone(tmp_path):
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "flow.csv").write_text("precious\n")
+    bad = tmp_path / "bad.toml"
+    bad.write_text('preset = "tiny"\n[silo]\norifice_radius = 1.0\n')
+    for argv, message in ((["run", str(bad), "--out", str(out), "--force"], "silo.orifice_radius = 1.0"),
+                          (["run", "--preset", "tiny", "--out", str(out)], "already holds a run (flow.csv)")):
+        result = subprocess.run([sys.executable, "-m", "siloflow.cli", *argv], capture_output=True, text=True)
+        assert result.returncode == 2
+        assert result.stderr.count("\n") == 1 and message in result.stderr
+        assert (out / "flow.csv").read_text() == "precious\n"
+        assert sorted(p.name for p in out.iterdir()) == ["flow.csv"]

@@ -1,0 +1,175 @@
+"""The silo protocol end to end on a small bed: phases, measurements, reinsertion, kill and resume."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from siloflow.analysis import read_table
+from siloflow.experiments import SiloRun, config_from_dict, read_checkpoint
+from siloflow.experiments.config import R_B
+from siloflow.io import list_snapshots, read_snapshot
+
+MICRO = {
+    "seed": 3,
+    "particles": {"count": 500},
+    "silo": {"cylinder_radius": 7 * R_B, "orifice_radius": 3.5 * R_B},
+    "protocol": {"gas_solid_fraction": 0.38, "settle_threshold": 1e-5, "discharge_duration": 0.3},
+    "output": {"snapshot_interval": 0.05, "checkpoint_interval": 0.05},
+}
+
+
+def micro(**changes):
+    data = json.loads(json.dumps(MICRO))
+    for section, values in changes.items():
+        data.setdefault(section, {}).update(values)
+    return config_from_dict(data, "micro", preset="tiny")
+
+
+@pytest.fixture(scope="module")
+def finished(tmp_path_factory):
+    directory = tmp_path_factory.mktemp("runs") / "reference"
+    run = SiloRun.create(micro(), directory)
+    summary = run.run()
+    return directory, run, summary
+
+
+def test_the_protocol_runs_in_order_and_each_phase_does_its_job(finished):
+    directory, run, summary = finished
+    config = run.config
+    for name in ("config.toml", "resolved.json", "settling.csv", "flow.csv", "snapshots.h5", "summary.json",
+                 "status.json", "log.txt"):
+        assert (directory / name).exists(), name
+    settling = read_table(directory / "settling.csv")
+    phases = list(dict.fromkeys(settling["phase"]))
+    assert phases == ["settle_monodisperse", "settle_polydisperse"]
+    for phase in phases:  # each settling phase ends when, and only when, the criterion is met
+        ratio = settling["ratio"][settling["phase"] == phase]
+        assert ratio[-1] < config.protocol.settle_threshold and np.all(ratio[:-1] >= config.protocol.settle_threshold)
+        assert summary["settling"][phase]["settled"]
+    snapshots = list_snapshots(directory / "snapshots.h5")
+    assert [s["phase"] for s in snapshots[:3]] == ["settle_monodisperse", "settle_monodisperse",
+                                                   "settle_polydisperse"]
+    gas, settled, reduced = (read_snapshot(directory / "snapshots.h5", k) for k in range(3))
+    assert np.all(gas.radius == R_B) and np.all(settled.radius == R_B)
+    counts = np.bincount(reduced.species, minlength=7)
+    assert np.all(counts > 30) and reduced.radius.min() == pytest.approx(9 / 16 * R_B)
+    np.testing.assert_allclose(reduced.radius, config.species_table().radii[reduced.species])
+    assert len(reduced.contacts.pair) > reduced.id.size  # a settled bed: more than one contact per particle
+    assert np.all(settled.position[:, 2] < gas.position[:, 2].max())
+    assert summary["particles_left"] < config.particles.count  # the orifice opened and particles left
+    assert (directory / "status.json").exists() and json.loads((directory / "status.json").read_text())["phase"] == "done"
+
+
+def test_mass_is_conserved_at_every_row_in_remove_mode(finished):
+    directory, run, _ = finished
+    flow = read_table(directory / "flow.csv")
+    total = float(np.sum(run.species.mass[read_snapshot(directory / "snapshots.h5", 2).species]))
+    np.testing.assert_allclose(flow["mass_in_silo"] + flow["mass_out"], total, rtol=1e-12)
+    assert flow["mass_out"][-1] > 0 and np.all(np.diff(flow["mass_out"]) >= -1e-12)
+    np.testing.assert_allclose(np.cumsum(flow["W_f"]) * (flow["t"][1] - flow["t"][0]), flow["mass_out"], rtol=1e-9)
+    assert np.all(np.diff(flow["n_particles"]) <= 0)
+    assert flow["t"][-1] == pytest.approx(run.config.protocol.discharge_duration, abs=run.row_time)
+
+
+def test_reinsert_mode_keeps_every_particle(tmp_path):
+    run = SiloRun.create(micro(protocol={"outlet_mode": "reinsert", "discharge_duration": 0.25}), tmp_path / "r")
+    summary = run.run()
+    flow = read_table(tmp_path / "r" / "flow.csv")
+    assert np.all(flow["n_particles"] == 500)
+    assert run.state["reinserted_count"] > 0 and summary["particles_left"] == 500
+    last = read_snapshot(tmp_path / "r" / "snapshots.h5")
+    assert last.id.size == 500 and np.all(np.hypot(last.position[:, 0], last.position[:, 1]) < 7 * R_B)
+
+
+def test_existing_run_is_refused_without_force(finished, tmp_path):
+    directory, run, _ = finished
+    before = (directory / "flow.csv").read_text()
+    with pytest.raises(Exception, match="already holds a run"):
+        SiloRun.create(run.config, directory)
+    assert (directory / "flow.csv").read_text() == before
+
+
+def _cli(*args, **kw):
+    return subprocess.Popen([sys.executable, "-m", "siloflow.cli", "run", *args, "--threads", "1", "--plain"],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, **kw)
+
+
+def test_a_run_killed_mid_discharge_resumes_to_the_same_final_state(finished, tmp_path):
+    reference_dir, run, _ = finished
+    config_file = tmp_path / "micro.toml"
+    config_file.write_text(run.config.to_toml())
+    directory = tmp_path / "killed"
+    process = _cli(str(config_file), "--out", str(directory))
+    deadline = time.monotonic() + 300
+    while time.monotonic() < deadline and process.poll() is None:
+        status = directory / "status.json"
+        try:
+            state = json.loads(status.read_text())
+        except (FileNotFoundError, json.JSONDecodeError):
+            state = {}
+        if state.get("phase") == "discharge" and state.get("t_discharge", 0) > 0.17:
+            break
+        time.sleep(0.05)
+    assert process.poll() is None, "the run ended before it could be killed"
+    os.kill(process.pid, signal.SIGKILL)
+    process.wait()
+    flow_rows = len((directory / "flow.csv").read_text().splitlines()) - 1
+    assert 0 < flow_rows < 30
+
+    resumed = _cli("--resume", str(directory))
+    output, _ = resumed.communicate(timeout=300)
+    assert resumed.returncode == 0, output
+    assert "resumed from checkpoint" in output
+    assert (directory / "flow.csv").read_text() == (reference_dir / "flow.csv").read_text()
+    assert (directory / "settling.csv").read_text() == (reference_dir / "settling.csv").read_text()
+    final = [sorted((d / "checkpoints").glob("checkpoint-*.npz"))[-1] for d in (reference_dir, directory)]
+    (a, run_a), (b, run_b) = (read_checkpoint(p) for p in final)
+    for name in a.ARRAYS:
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+    assert a.steps == b.steps and a.removed_mass == b.removed_mass
+    assert len(list_snapshots(directory / "snapshots.h5")) == len(list_snapshots(reference_dir / "snapshots.h5"))
+    last = [read_snapshot(d / "snapshots.h5") for d in (reference_dir, directory)]
+    np.testing.assert_array_equal(last[0].position, last[1].position)
+    np.testing.assert_array_equal(last[0].contacts.force, last[1].contacts.force)
+
+
+def test_a_damaged_newest_checkpoint_falls_back_to_the_previous_one(finished, tmp_path):
+    import shutil
+    reference_dir, run, _ = finished
+    directory = tmp_path / "copy"
+    shutil.copytree(reference_dir, directory)
+    newest = sorted((directory / "checkpoints").glob("checkpoint-*.npz"))[-1]
+    newest.write_bytes(newest.read_bytes()[:1000])
+    resumed = SiloRun.resume(directory)
+    assert "refused checkpoint" in (directory / "log.txt").read_text()
+    assert (directory / "checkpoints" / (newest.name + ".corrupt")).exists()
+    resumed.run()
+    assert (directory / "flow.csv").read_text() == (reference_dir / "flow.csv").read_text()
+
+
+def test_cli_info_config_and_vtu_export(finished, tmp_path, capsys):
+    import meshio
+
+    from siloflow.cli import main
+    directory, run, summary = finished
+    assert main(["info", str(directory)]) == 0
+    text = capsys.readouterr().out
+    assert "phase      done" in text and "settle_monodisperse settled True" in text
+    assert f"flow rows  {summary['flow']['rows']}" in text
+    assert main(["config", "--preset", "paper"]) == 0
+    assert "count = 393216" in capsys.readouterr().out
+    out = tmp_path / "last.vtu"
+    assert main(["export-vtu", str(directory), "--out", str(out), "--contacts"]) == 0
+    last = read_snapshot(directory / "snapshots.h5")
+    mesh = meshio.read(out)
+    np.testing.assert_array_equal(mesh.point_data["id"], last.id)
+    assert (tmp_path / "last-contacts.vtu").exists()
+    assert main(["export-vtu", str(directory), "--out", str(out)]) == 2  # exists: refused without --force
+    assert "exists" in capsys.readouterr().err
+    assert main(["info", str(tmp_path)]) == 2
