@@ -173,3 +173,16 @@ def test_cli_info_config_and_vtu_export(finished, tmp_path, capsys):
     assert main(["export-vtu", str(directory), "--out", str(out)]) == 2  # exists: refused without --force
     assert "exists" in capsys.readouterr().err
     assert main(["info", str(tmp_path)]) == 2
+
+
+@pytest.mark.slow
+def test_tiny_preset_reaches_a_steady_flow_where_w_f_and_w_r_agree(tmp_path):
+    """The whole tiny preset (about two minutes on two cores): python -m pytest -m slow."""
+    from siloflow.experiments import load_config
+    summary = SiloRun.create(load_config(preset="tiny"), tmp_path / "tiny").run()
+    flow = summary["flow"]
+    assert all(s["settled"] for s in summary["settling"].values())
+    assert flow["steady"] and flow["stationary"]
+    gap = abs(flow["W_f"]["mean"] - flow["W_r"]["mean"])
+    assert gap < 2 * np.hypot(flow["W_f"]["uncertainty"], flow["W_r"]["uncertainty"])
+    assert flow["W_f"]["uncertainty"] < 0.1 * flow["W_f"]["mean"]
