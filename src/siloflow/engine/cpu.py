@@ -86,6 +86,22 @@ def _torque(ax, ay, az, f):
 
 
 @_inline
+def _add_contact(fx, fy, fz, tx, ty, tz, ax, ay, az, f):
+    """The running sums of force and torque plus one contact's F (f[0:3]) and a × F_t."""
+    t = _torque(ax, ay, az, f)
+    return fx + f[0], fy + f[1], fz + f[2], tx + t[0], ty + t[1], tz + t[2]
+
+
+@_inline
+def _stored_spring(hist_partner, hist_xi, row, count, partner):
+    """The tangential spring of ``row`` with particle id ``partner`` (0 if it has none)."""
+    for h in range(count):
+        if hist_partner[row, h] == partner:
+            return hist_xi[row, h, 0], hist_xi[row, h, 1], hist_xi[row, h, 2]
+    return 0.0, 0.0, 0.0
+
+
+@_inline
 def _wall_geometry(wall, x, y, z, r, has_cylinder, cylinder_radius, has_plate, orifice_radius):
     if wall == 0:
         if has_cylinder:
@@ -228,26 +244,12 @@ def _forces_loop(pos, vel, omega, species, ids, force, torque, nbr, nbr_count, h
                         if d2 >= rs * rs:
                             continue
                         partner = ids[j]
-                        s0 = 0.0
-                        s1 = 0.0
-                        s2 = 0.0
-                        for h in range(n_hist):
-                            if hist_partner[i, h] == partner:
-                                s0 = hist_xi[i, h, 0]
-                                s1 = hist_xi[i, h, 1]
-                                s2 = hist_xi[i, h, 2]
-                                break
+                        s0, s1, s2 = _stored_spring(hist_partner, hist_xi, i, n_hist, partner)
                         overlap, nx, ny, nz, ax, ay, az, f = _pair(
                             dx, dy, dz, d2, ri, rj, pair_law[si, sj], vi0, vi1, vi2, wi0, wi1, wi2,
                             vel[j, 0], vel[j, 1], vel[j, 2], omega[j, 0], omega[j, 1], omega[j, 2],
                             s0, s1, s2, spring_dt, clamp)
-                        t = _torque(ax, ay, az, f)
-                        fx += f[0]
-                        fy += f[1]
-                        fz += f[2]
-                        tx += t[0]
-                        ty += t[1]
-                        tz += t[2]
+                        fx, fy, fz, tx, ty, tz = _add_contact(fx, fy, fz, tx, ty, tz, ax, ay, az, f)
                         if not only_flagged:
                             # Newton's third law; j's own lever arm a_j = (r_j − δ/2) n, torque a_j × (−F_t).
                             arm = rj - 0.5 * overlap
@@ -278,13 +280,7 @@ def _forces_loop(pos, vel, omega, species, ids, force, torque, nbr, nbr_count, h
                             ax, ay, az, f = _wall(wall_law, wall, si, ri, overlap, nx, ny, nz, vi0, vi1, vi2,
                                                   wi0, wi1, wi2, wall_xi[i, wall, 0], wall_xi[i, wall, 1],
                                                   wall_xi[i, wall, 2], spring_dt, clamp)
-                            t = _torque(ax, ay, az, f)
-                            fx += f[0]
-                            fy += f[1]
-                            fz += f[2]
-                            tx += t[0]
-                            ty += t[1]
-                            tz += t[2]
+                            fx, fy, fz, tx, ty, tz = _add_contact(fx, fy, fz, tx, ty, tz, ax, ay, az, f)
                             if wall == 0:
                                 c0, c1, c2 = f[6], f[7], f[8]
                             else:
@@ -420,7 +416,8 @@ def permute(st, n):
 
 
 @_parallel
-def _bounds_loop(pos, n, lo_out):
+def _bounds_loop(pos, n):
+    """(lo_x, lo_y, lo_z, hi_x, hi_y, hi_z) of the first n positions."""
     lo0 = math.inf
     lo1 = math.inf
     lo2 = math.inf
@@ -434,12 +431,7 @@ def _bounds_loop(pos, n, lo_out):
         hi0 = max(hi0, pos[i, 0])
         hi1 = max(hi1, pos[i, 1])
         hi2 = max(hi2, pos[i, 2])
-    lo_out[0] = lo0
-    lo_out[1] = lo1
-    lo_out[2] = lo2
-    lo_out[3] = hi0
-    lo_out[4] = hi1
-    lo_out[5] = hi2
+    return lo0, lo1, lo2, hi0, hi1, hi2
 
 
 @_parallel
@@ -500,9 +492,7 @@ def rebuild(st, p, n):
     Returns the largest neighbour count; when it exceeds the capacity the list is incomplete and
     must be rebuilt after growing it.
     """
-    box = np.empty(6)
-    _bounds_loop(st.pos, n, box)
-    lo0, lo1, lo2, hi0, hi1, hi2 = box[0], box[1], box[2], box[3], box[4], box[5]
+    lo0, lo1, lo2, hi0, hi1, hi2 = _bounds_loop(st.pos, n)
     max_cells = st.cell_fill.shape[0]
     h = p.cell_size
     while True:
@@ -627,14 +617,7 @@ def fill_contacts(st, p, n, back, pair_ids, pair_force, pair_point, pair_overlap
             d2 = dx * dx + dy * dy + dz * dz
             if d2 >= (ri + rj) ** 2:
                 continue
-            s0 = 0.0
-            s1 = 0.0
-            s2 = 0.0
-            for h in range(st.hist_count[row]):
-                if st.hist_partner[row, h] == partner:
-                    s0 = st.hist_xi[row, h, 0]
-                    s1 = st.hist_xi[row, h, 1]
-                    s2 = st.hist_xi[row, h, 2]
+            s0, s1, s2 = _stored_spring(st.hist_partner, st.hist_xi, row, st.hist_count[row], partner)
             vj = _half_step_velocity(st, p, j, back)
             overlap, _, _, _, ax, ay, az, f = _pair(dx, dy, dz, d2, ri, rj, p.pair_law[s, sj],
                                            vi[0], vi[1], vi[2], vi[3], vi[4], vi[5],
