@@ -158,7 +158,7 @@ def engine_state(rng, steps):
                        orientations=rng.normal(size=(n, 4)), forces=rng.normal(size=(n, 3)),
                        torques=rng.normal(size=(n, 3)), spring_pairs=rng.integers(0, n, (m, 2)),
                        springs=rng.normal(size=(m, 3)), wall_springs=rng.normal(size=(n, 2, 3)), steps=steps,
-                       dt=1e-5, id_count=n, orifice_open=True, removed_mass=0.25, removed_count=3,
+                       dt=1e-5, orifice_open=True, removed_mass=0.25, removed_count=3,
                        forces_from_half_step=True, neighbour_capacity=16, history_capacity=8)
 
 

@@ -50,7 +50,7 @@ class EngineState:
     ids (N,) int, species (N,) int, positions, velocities, angular_velocities (N, 3),
     orientations (N, 4), forces, torques (N, 3) at the last evaluation; spring_pairs (M, 2)
     (i < j ids) and springs (M, 3) the tangential springs as i sees them; wall_springs (N, 2, 3)
-    per particle and wall; steps (time = steps × dt), dt, id_count (ids issued), orifice_open,
+    per particle and wall; steps (time = steps × dt), dt, orifice_open,
     removed_mass, removed_count, forces_from_half_step, neighbour_capacity, history_capacity.
     """
 
@@ -67,7 +67,6 @@ class EngineState:
     wall_springs: np.ndarray
     steps: int
     dt: float
-    id_count: int
     orifice_open: bool
     removed_mass: float
     removed_count: int
@@ -77,7 +76,7 @@ class EngineState:
 
     ARRAYS = ("ids", "species", "positions", "velocities", "angular_velocities", "orientations", "forces",
               "torques", "spring_pairs", "springs", "wall_springs")
-    SCALARS = ("steps", "dt", "id_count", "orifice_open", "removed_mass", "removed_count",
+    SCALARS = ("steps", "dt", "orifice_open", "removed_mass", "removed_count",
                "forces_from_half_step", "neighbour_capacity", "history_capacity")
 
 
@@ -362,7 +361,7 @@ class Engine:
         Their force is reset to gravity alone until the next step computes it.
         """
         slots = self._slots_of(ids)
-        if slots.size != np.unique(np.asarray(ids)).size or slots.size != np.asarray(ids).size:
+        if slots.size != np.asarray(ids).size:  # _slots_of keeps each id once
             raise ValueError("relocate: ids must be distinct")
         order = np.argsort(np.asarray(ids))
         pos = _as_vectors("positions", np.asarray(positions, dtype=float).reshape(-1, 3)[order], slots.size, 3)
@@ -415,7 +414,7 @@ class Engine:
             ids=self.ids, species=self.species, positions=self.positions, velocities=self.velocities,
             angular_velocities=self.angular_velocities, orientations=self.orientations, forces=self.forces,
             torques=self.torques, spring_pairs=pairs[order], springs=a.hist_xi[:n][filled][order],
-            wall_springs=self._by_id(a.wall_xi), steps=self.steps, dt=self.dt, id_count=a.slot_of.shape[0],
+            wall_springs=self._by_id(a.wall_xi), steps=self.steps, dt=self.dt,
             orifice_open=self.walls.orifice_open, removed_mass=self.removed_mass, removed_count=self.removed_count,
             forces_from_half_step=self._forces_from_half_step, neighbour_capacity=a.nbr.shape[1],
             history_capacity=a.hist_partner.shape[1])
@@ -433,9 +432,6 @@ class Engine:
                      force_dt=True, neighbour_capacity=state.neighbour_capacity,
                      history_capacity=state.history_capacity, ids=state.ids)
         a, n = engine._arrays, engine._n
-        if a.slot_of.shape[0] < state.id_count:
-            a = engine._arrays = a._replace(slot_of=np.r_[a.slot_of, np.full(state.id_count - a.slot_of.shape[0],
-                                                                              -1, np.int32)])
         slots = a.slot_of[np.asarray(state.ids)]
         a.quat[slots] = state.orientations  # as stored, not renormalised
         a.force[slots] = state.forces
