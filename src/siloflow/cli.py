@@ -26,11 +26,12 @@ def _line(v: dict) -> str:
     return " | ".join(parts)
 
 
-def _fraction(v: dict) -> float:
+def _fraction(v: dict, start: float) -> float:
+    """Progress of a phase: simulated time over the duration, or for settling E_kin/E_pot on a log
+    scale from ``start`` down to the threshold."""
     if "duration" in v:
         return min(1.0, v["time"] / v["duration"])
     ratio, threshold = v["ratio"], v["threshold"]
-    start = v.setdefault("start", max(ratio, threshold * 10))
     if not math.isfinite(ratio) or ratio >= start:
         return 0.0
     return min(1.0, math.log(start / ratio) / math.log(start / threshold))
@@ -41,7 +42,6 @@ class RichReporter:
     discharge: simulated time) with the speed, particles in the silo and W_f."""
 
     def __init__(self, console: Console):
-        self.console = console
         self.progress = Progress(TextColumn("[bold]{task.description:<20}"), BarColumn(), TimeElapsedColumn(),
                                  TextColumn("ETA"), TimeRemainingColumn(), TextColumn("{task.fields[info]}"),
                                  console=console, transient=False)
@@ -55,9 +55,10 @@ class RichReporter:
         phase = v["phase"]
         if phase not in self.tasks:
             self.tasks[phase] = self.progress.add_task(phase, total=1000, info="")
+        start = 0.0
         if "ratio" in v and math.isfinite(v["ratio"]):  # progress from the highest ratio so far
-            v["start"] = self.starts[phase] = max(self.starts.get(phase, 0.0), v["ratio"], 10 * v["threshold"])
-        self.progress.update(self.tasks[phase], completed=1000 * _fraction(v), info=_line(v))
+            start = self.starts[phase] = max(self.starts.get(phase, 0.0), v["ratio"], 10 * v["threshold"])
+        self.progress.update(self.tasks[phase], completed=1000 * _fraction(v, start), info=_line(v))
 
     def event(self, message):
         self.progress.console.print(message)
@@ -89,23 +90,23 @@ class PlainReporter:
 
 
 def _cmd_run(args) -> int:
+    console = Console()
+    reporter = RichReporter(console) if console.is_terminal and not args.plain else PlainReporter()
     if args.resume is not None:
         directory = args.out if args.resume is True else Path(args.resume)
         if directory is None:
             raise RunError("--resume needs the run directory (--resume DIR or --out DIR --resume)")
         if args.config is not None or args.preset is not None:
             raise RunError("--resume continues a run with its own config.toml; do not pass CONFIG or --preset")
-        run = SiloRun.resume(directory, threads=args.threads)
+        run = SiloRun.resume(directory, threads=args.threads, reporter=reporter)
     else:
         if args.out is None:
             raise RunError("--out DIR is required (the run directory)")
         if args.config is None and args.preset is None:
             raise RunError("give a CONFIG file or --preset NAME (one of " + ", ".join(PRESETS) + ")")
         config = load_config(args.config, args.preset)
-        run = SiloRun.create(config, args.out, force=args.force, threads=args.threads)
-    console = Console()
-    reporter = RichReporter(console) if console.is_terminal and not args.plain else PlainReporter()
-    summary = run.run(reporter)
+        run = SiloRun.create(config, args.out, force=args.force, threads=args.threads, reporter=reporter)
+    summary = run.run()
     print(f"results in {run.directory}: flow.csv, summary.json, snapshots.h5 "
           f"({summary['steps']} steps, {summary['wall_time']:.1f} s of stepping)")
     return 0

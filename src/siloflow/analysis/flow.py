@@ -67,9 +67,10 @@ def steady_window(w, blocks: int = 5) -> tuple[int, int] | None:
     return (i0, i1) if i1 - i0 >= 2 * blocks else None
 
 
-def _slope(t, h) -> float:
+def fit_slope(t, y) -> float:
+    """Slope of the least-squares line through (t, y); NaN with fewer than two points."""
     t = np.asarray(t, dtype=float)
-    return float(np.polyfit(t, h, 1)[0]) if t.size >= 2 else math.nan
+    return float(np.polyfit(t, y, 1)[0]) if t.size >= 2 else math.nan
 
 
 def summarize_flow(table: dict[str, np.ndarray], cylinder_radius: float, density: float,
@@ -98,7 +99,7 @@ def summarize_flow(table: dict[str, np.ndarray], cylinder_radius: float, density
     v_s, phi, w_r = [], [], []
     for b in range(blocks):
         rows = slice(i0 + b * size, i0 + (b + 1) * size)
-        v = -_slope(t[rows], table["h_s"][rows])
+        v = -fit_slope(t[rows], table["h_s"][rows])
         p = float(np.mean(table["phi_bulk"][rows]))
         v_s.append(v)
         phi.append(p)

@@ -22,12 +22,13 @@ from __future__ import annotations
 import json
 import math
 import os
+import shutil
 import time as wallclock
 from pathlib import Path
 
 import numpy as np
 
-from ..analysis.flow import read_table, summarize_flow
+from ..analysis.flow import fit_slope, read_table, summarize_flow
 from ..analysis.surface import free_surface, slab_solid_fraction
 from ..engine import Engine
 from ..io.snapshots import SnapshotWriter, check_file, list_snapshots
@@ -72,10 +73,11 @@ class _Silent:
 
 class SiloRun:
     """One run of the protocol in a directory; make it with :meth:`create` or :meth:`resume`,
-    then call :meth:`run`."""
+    then call :meth:`run`. A ``reporter`` (start, update, event, stop; see siloflow.cli) is told
+    about progress and events."""
 
     def __init__(self, directory: Path, config: Config, engine: Engine | None, state: dict,
-                 threads: int | None):
+                 threads: int | None, reporter=None):
         self.directory = directory
         self.config = config
         self.engine = engine
@@ -90,13 +92,13 @@ class SiloRun:
         interval = config.measurements.interval
         self.checkpoint_rows = max(1, round(config.output.checkpoint_interval / interval))
         self.snapshot_rows = round(config.output.snapshot_interval / interval) if config.output.snapshot_interval else 0
-        self.reporter = _Silent()
-        self._unreported: list[str] = []  # events logged before run() has a reporter
+        self.reporter = reporter or _Silent()
+        self._snapshots: SnapshotWriter | None = None
 
     # ------------------------------------------------------------------ creating / resuming
     @classmethod
     def create(cls, config: Config, directory: str | Path, force: bool = False,
-               threads: int | None = None) -> SiloRun:
+               threads: int | None = None, reporter=None) -> SiloRun:
         """A new run in ``directory`` (refused if it holds a run, unless ``force``, which
         replaces only the files a run writes)."""
         directory = Path(directory)
@@ -110,24 +112,22 @@ class SiloRun:
         for name in existing:
             path = directory / name
             if path.is_dir():
-                for file in path.iterdir():
-                    file.unlink()
-                path.rmdir()
+                shutil.rmtree(path)
             else:
                 path.unlink()
         (directory / "config.toml").write_text(config.to_toml())
         _write_json(directory / "resolved.json", config.resolved())
         run = cls(directory, config, None, {"phase": PHASES[0], "row": 0, "flow_rows": 0, "settle_rows": 0,
                                             "snapshots": 0, "reinserted_mass": 0.0, "reinserted_count": 0,
-                                            "surface": [], "settling": {}, "wall_time": 0.0,
-                                            "discharge_start_step": None}, threads)
+                                            "mass_out": 0.0, "surface": [], "settling": {}, "wall_time": 0.0,
+                                            "discharge_start_step": None}, threads, reporter)
         run._write_headers()
         run._log(f"created: N = {config.particles.count}, {len(run.species.radius)} species, "
                  f"dt = {config.time_step():.4g} s")
         return run
 
     @classmethod
-    def resume(cls, directory: str | Path, threads: int | None = None) -> SiloRun:
+    def resume(cls, directory: str | Path, threads: int | None = None, reporter=None) -> SiloRun:
         """Continue the run in ``directory`` from its newest usable checkpoint."""
         directory = Path(directory)
         if not (directory / "config.toml").exists():
@@ -137,7 +137,7 @@ class SiloRun:
         except ConfigError as error:
             raise RunError(f"--resume {directory}: {error}") from None
         if not checkpoints(directory / "checkpoints"):
-            run = cls.create(config, directory, force=True, threads=threads)  # died before its first checkpoint
+            run = cls.create(config, directory, force=True, threads=threads, reporter=reporter)  # died before its first checkpoint
             run._log("resumed before the first checkpoint: started again")
             return run
         path, engine_state, state, refused = latest_checkpoint(directory / "checkpoints")
@@ -145,7 +145,7 @@ class SiloRun:
                                    material=config.material.material(), walls=config.silo.silo(),
                                    gravity=(0.0, 0.0, -config.numerics.gravity), threads=threads,
                                    skin=config.numerics.skin)
-        run = cls(directory, config, engine, state, threads)
+        run = cls(directory, config, engine, state, threads, reporter)
         for line in refused:
             run._log(f"refused {line}")
         _keep_rows(directory / "flow.csv", state["flow_rows"])
@@ -154,7 +154,8 @@ class SiloRun:
         if snapshots.exists():
             try:
                 check_file(snapshots)
-                SnapshotWriter(snapshots).keep_first(state["snapshots"])
+                run._snapshots = SnapshotWriter(snapshots)
+                run._snapshots.keep_first(state["snapshots"])
             except ValueError as error:
                 damaged = snapshots.with_name(f"snapshots.damaged-{int(wallclock.time())}.h5")
                 snapshots.rename(damaged)
@@ -175,8 +176,6 @@ class SiloRun:
         stamp = wallclock.strftime("%Y-%m-%d %H:%M:%S")
         with open(self.directory / "log.txt", "a") as f:
             f.write(f"{stamp} {message}\n")
-        if isinstance(self.reporter, _Silent):
-            self._unreported.append(message)
         self.reporter.event(message)
 
     def _snapshot(self) -> None:
@@ -191,9 +190,10 @@ class SiloRun:
                                        spring=c.pair_spring),
                       "wall_contacts": dict(pair=c.wall_pairs, force=c.wall_force, point=c.wall_point,
                                             overlap=c.wall_overlap, spring=c.wall_spring)}
-        attributes = {"config": self.config.to_toml(), "resolved": json.dumps(self.config.resolved())}
-        writer = SnapshotWriter(self.directory / "snapshots.h5", attributes)
-        writer.append(e.time, e.steps, self.state["phase"], particles, **tables)
+        if self._snapshots is None:
+            self._snapshots = SnapshotWriter(self.directory / "snapshots.h5", {
+                "config": self.config.to_toml(), "resolved": json.dumps(self.config.resolved())})
+        self._snapshots.append(e.time, e.steps, self.state["phase"], particles, **tables)
         self.state["snapshots"] += 1
 
     def _checkpoint(self) -> None:
@@ -294,8 +294,8 @@ class SiloRun:
         phi = slab_solid_fraction(pos, radii, c.silo.cylinder_radius, z_low, z_high) if z_high > z_low else 0.0
         t = (e.steps - self.state["discharge_start_step"]) * e.dt
         surface = self.state["surface"] = (self.state["surface"] + [[t, h_s]])[-m.surface_window:]
-        v_s = -float(np.polyfit(*np.array(surface).T, 1)[0]) if len(surface) >= 2 else 0.0
-        previous = self.state.get("mass_out", 0.0)
+        v_s = -fit_slope(*np.array(surface).T) if len(surface) >= 2 else 0.0
+        previous = self.state["mass_out"]
         self.state["mass_out"] = mass_out
         kinetic, rotational, potential = self._energies()
         return dict(t=t, W_f=(mass_out - previous) / self.row_time,
@@ -308,7 +308,6 @@ class SiloRun:
         if self.state["discharge_start_step"] is None:
             self.engine.open_orifice()
             self.state["discharge_start_step"] = self.engine.steps
-            self.state["mass_out"] = 0.0
             self._log(f"orifice opened (R = {c.silo.orifice_radius:.4g} m)")
         rows = max(1, round(c.protocol.discharge_duration / self.row_time))
         while self.state["row"] < rows:
@@ -341,19 +340,15 @@ class SiloRun:
         flow = summarize_flow(read_table(self.directory / "flow.csv"), c.silo.cylinder_radius, self.species.density,
                               c.measurements.steady_blocks)
         return {"flow": flow, "settling": self.state["settling"],
-                "discharged_mass": self.state.get("mass_out", 0.0),
+                "discharged_mass": self.state["mass_out"],
                 "particles_left": self.engine.n, "simulated_time": self.engine.time, "steps": self.engine.steps,
                 "wall_time": self.state["wall_time"],
                 "t_d": c.resolved()["t_d"], "orifice_radius": c.silo.orifice_radius,
                 "cylinder_radius": c.silo.cylinder_radius, "outlet_mode": c.protocol.outlet_mode}
 
-    def run(self, reporter=None) -> dict:
+    def run(self) -> dict:
         """Run the protocol from wherever this run stands to the end; returns the summary."""
-        self.reporter = reporter or _Silent()
         self.reporter.start(self)
-        for message in self._unreported:
-            self.reporter.event(message)
-        self._unreported = []
         try:
             if self.engine is None:
                 self._gas()

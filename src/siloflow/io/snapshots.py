@@ -145,11 +145,6 @@ def list_snapshots(path: str | Path) -> list[dict]:
                 for name, g in sorted(f["snapshots"].items())]
 
 
-def file_attributes(path: str | Path) -> dict:
-    with h5py.File(path, "r") as f:
-        return {k: (v.decode() if isinstance(v, bytes) else v) for k, v in f.attrs.items()}
-
-
 def read_snapshot(path: str | Path, index: int = -1) -> Snapshot:
     """Snapshot number ``index`` (negative counts from the end)."""
     check_file(path)
@@ -176,4 +171,4 @@ def nearest_snapshot(path: str | Path, time: float) -> int:
 
 
 __all__ = ["SnapshotWriter", "Snapshot", "Contacts", "read_snapshot", "list_snapshots", "nearest_snapshot",
-           "file_attributes", "check_file", "PARTICLE_FIELDS", "CONTACT_FIELDS"]
+           "check_file", "PARTICLE_FIELDS", "CONTACT_FIELDS"]
