@@ -14,7 +14,7 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, Ti
 
 from . import __version__
 from .experiments import PRESETS, CheckpointError, ConfigError, RunError, SiloRun, load_config, run_directory_info
-from .io import list_snapshots, nearest_snapshot, read_snapshot, snapshot_to_vtu
+from .io import is_liggghts_dump, list_snapshots, nearest_snapshot, read_snapshot, snapshot_to_vtu
 
 
 def _line(v: dict) -> str:
@@ -172,6 +172,37 @@ def _cmd_export(args) -> int:
     return 0
 
 
+def _cmd_cg(args) -> int:
+    from .cg.series import coarse_grain_source, open_liggghts, open_run, parse_length, write_fields
+
+    if args.pairs or args.walls or is_liggghts_dump(args.source):
+        source = open_liggghts(args.source, args.pairs, args.walls, args.timestep, args.t_min, args.t_max,
+                               args.cylinder_radius)
+    else:
+        source = open_run(args.source, t_min=args.t_min, t_max=args.t_max, phase=args.phase)
+    width = parse_length(args.width, source.big_radius)
+    out = Path(args.out) if args.out else source.path.parent / "fields.nc"
+    if out.exists() and not args.force:  # before the work, not after it
+        raise RunError(f"{out} exists; pass --force to overwrite it")
+    console = Console()
+    n = len(source.times)
+    print(f"coarse-graining {n} snapshot(s) of {source.path}: {source.description}; w = {width:.4g} m, "
+          f"grid {args.grid}")
+    if console.is_terminal and not args.plain:
+        with Progress(TextColumn("[bold]coarse-graining"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
+                      TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(), console=console) as bar:
+            task = bar.add_task("cg", total=n)
+            dataset = coarse_grain_source(source, width, args.grid, args.cutoff, args.kernel, args.blocks,
+                                       args.species_resolved, lambda k, total: bar.update(task, completed=k))
+    else:
+        dataset = coarse_grain_source(source, width, args.grid, args.cutoff, args.kernel, args.blocks,
+                                   args.species_resolved, lambda k, total: print(f"snapshot {k}/{total}", flush=True))
+    write_fields(dataset, out, force=args.force)
+    print(f"wrote {out} ({dataset.attrs['grid']}, {dataset.attrs['kernel']}, {n} snapshot(s), "
+          f"{dataset.attrs['blocks']} block(s))")
+    return 0
+
+
 def _threads(value: str) -> int:
     n = int(value)
     if n < 1:
@@ -212,6 +243,27 @@ def parser() -> argparse.ArgumentParser:
     export.add_argument("--contacts", action="store_true", help="also write the contact network (lines)")
     export.add_argument("--force", action="store_true", help="overwrite an existing output file")
     export.set_defaults(func=_cmd_export)
+
+    cg = sub.add_parser("cg", help="coarse-grain snapshots into continuum fields (fields.nc)")
+    cg.add_argument("source", help="run directory, snapshots.h5, or a LIGGGHTS particle dump (dump custom)")
+    cg.add_argument("--width", required=True, help="kernel width w: metres (0.004) or multiples of r_b (0.5rb, 2rb)")
+    cg.add_argument("--cutoff", type=float, help="Gaussian cutoff in widths (default 4)")
+    cg.add_argument("--kernel", choices=["gaussian", "lucy"], default="gaussian")
+    cg.add_argument("--grid", default="rz", help="rz[:NRxNZ] (default; spacing min(w, r_b)/2), xz:NXxNZ or xyz:NXxNYxNZ")
+    cg.add_argument("--t-min", type=float, help="first time after the opening (s); default: the steady window")
+    cg.add_argument("--t-max", type=float, help="last time after the opening (s)")
+    cg.add_argument("--phase", default="discharge", help="snapshots of this phase (default discharge)")
+    cg.add_argument("--blocks", type=int, default=5, help="blocks for the uncertainties (default 5)")
+    cg.add_argument("--species-resolved", action=argparse.BooleanOptionalAction, default=True,
+                    help="per-species momentum and partial kinetic stresses (default on)")
+    cg.add_argument("--pairs", help="LIGGGHTS: dump local of compute pair/gran/local")
+    cg.add_argument("--walls", help="LIGGGHTS: dump local of compute wall/gran/local")
+    cg.add_argument("--timestep", type=float, help="LIGGGHTS: the time step (s), so that times are in seconds")
+    cg.add_argument("--cylinder-radius", type=float, help="LIGGGHTS: the silo radius for the grid (m)")
+    cg.add_argument("--out", help="output NetCDF file (default RUN_DIR/fields.nc)")
+    cg.add_argument("--force", action="store_true", help="overwrite an existing output file")
+    cg.add_argument("--plain", action="store_true", help="plain lines instead of a progress bar")
+    cg.set_defaults(func=_cmd_cg)
     return p
 
 

@@ -1,0 +1,318 @@
+"""Continuum fields from particle snapshots (SPEC §7; paper §2.1, eqs. 3–8).
+
+Per snapshot the *primary* fields are accumulated — they are linear in the particles:
+
+    ρ = Σ m_i φ(r − x_i)                  density (kg/m³), and Σ V_i φ the solid fraction φ_s
+    P = Σ m_i v_i φ                       momentum density (kg/(m² s))
+    K = Σ m_i v_i ⊗ v_i φ                 momentum flux (Pa)
+    σ^c = −Σ_pairs f_ij ⊗ r_ij ψ_ij − Σ_walls f_iw ⊗ (x_i − c_iw) ψ_iw     contact stress (Pa)
+    t = Σ_walls f_iw φ(r − c_iw)           force density of the walls on the particles (N/m³)
+
+and the same ρ_j, φ_j, P_j, K_j per species. They are averaged over the snapshots (and, on an
+(r, z) grid, exactly over the azimuth), and then the derived fields are formed (SPEC §7):
+
+    V = P/ρ (0 where φ_s < 1e-6),  σ^k = −(K − P ⊗ V),  s^j = −(K_j − P_j⊗V − V⊗P_j + ρ_j V⊗V)
+
+so Σ_j s^j = σ^k exactly, with v' relative to the global V (paper eq. 8). Stresses are tension-
+positive; pressures p = −tr σ/3 are positive under compression. Tensors: first index = force (or
+velocity) component, second = branch (or velocity) component. Uncertainties are standard errors
+from block averages: the snapshots are split into B consecutive blocks, the derived fields are
+formed per block, and their standard deviation over the blocks (ddof = 1) is divided by √B.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import xarray as xr
+
+from .accumulate import (CHANNELS, N_CHANNELS, N_SPECIES_CHANNELS, SPECIES_CHANNELS, accumulate_axisymmetric,
+                         accumulate_cartesian)
+from .grids import AxisymmetricGrid, CartesianGrid
+from .kernels import Kernel, quadrature_table
+
+EMPTY_SOLID_FRACTION = 1e-6  # below this the velocity is set to 0 (SPEC §7: "0 where ρ ≈ 0")
+SIGN_CONVENTION = ("stress is tension-positive (sigma = -sum f (x) branch psi for contacts); pressure p = -tr(sigma)/3 "
+                   "is positive under compression; tensor index 1 = force/velocity component, index 2 = branch/velocity "
+                   "component")
+
+
+@dataclass(frozen=True, eq=False)
+class Frame:
+    """One configuration to coarse-grain (SI units).
+
+    position, velocity (N, 3); mass, radius (N,); species (N,) int indices into ``species_radius``
+    (S,). pair_index (M, 2) are row indices (not ids) of the two particles, pair_force (M, 3) the
+    force on the first; wall_index (W,), wall_force (W, 3) on the particle, wall_point (W, 3) the
+    contact point. ``has_contacts`` False: no contact data (the contact stress is then absent)."""
+    time: float
+    position: np.ndarray
+    velocity: np.ndarray
+    mass: np.ndarray
+    radius: np.ndarray
+    species: np.ndarray
+    species_radius: np.ndarray
+    pair_index: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), np.int64))
+    pair_force: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    wall_index: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    wall_force: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    wall_point: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    has_contacts: bool = True
+
+    @property
+    def volume(self) -> np.ndarray:
+        return 4.0 / 3.0 * math.pi * self.radius**3
+
+    def branches(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(start, vector, force) of every branch: pairs x_i → x_j (vector r_ij = x_i − x_j), walls
+        x_i → c_iw (vector x_i − c_iw); σ^c = −Σ force ⊗ vector ψ."""
+        i, j = self.pair_index[:, 0], self.pair_index[:, 1]
+        k = self.wall_index
+        start = np.concatenate([self.position[i], self.position[k]])
+        vector = np.concatenate([self.position[i] - self.position[j], self.position[k] - self.wall_point])
+        force = np.concatenate([self.pair_force, self.wall_force])
+        return (np.ascontiguousarray(start, np.float64), np.ascontiguousarray(vector, np.float64),
+                np.ascontiguousarray(force, np.float64))
+
+    def contact_force(self) -> np.ndarray:
+        """F_i: the total contact force on each particle (N, 3)."""
+        total = np.zeros_like(self.position)
+        np.add.at(total, self.pair_index[:, 0], self.pair_force)
+        np.add.at(total, self.pair_index[:, 1], -self.pair_force)
+        np.add.at(total, self.wall_index, self.wall_force)
+        return total
+
+
+def frame_from_snapshot(snapshot, mass: np.ndarray, species_radius: np.ndarray) -> Frame:
+    """A :class:`Frame` from a :class:`siloflow.io.Snapshot` and the particles' masses (kg, in the
+    snapshot's order); ``species_radius`` is the radius of each species index."""
+    index = {int(v): k for k, v in enumerate(snapshot.id)}
+
+    def rows(ids):
+        try:
+            return np.fromiter((index[int(v)] for v in ids.ravel()), np.int64, ids.size).reshape(ids.shape)
+        except KeyError as error:
+            raise ValueError(f"snapshot {snapshot.index}: contact names particle id {error.args[0]}, "
+                             f"which is not in the snapshot") from None
+
+    kwargs = dict(time=snapshot.time, position=snapshot.position, velocity=snapshot.velocity,
+                  mass=np.asarray(mass, np.float64), radius=snapshot.radius,
+                  species=np.asarray(snapshot.species, np.int64), species_radius=np.asarray(species_radius, np.float64))
+    if snapshot.contacts is None:
+        return Frame(**kwargs, has_contacts=False)
+    walls = snapshot.wall_contacts
+    return Frame(**kwargs, pair_index=rows(snapshot.contacts.pair), pair_force=snapshot.contacts.force,
+                 wall_index=rows(walls.pair[:, 0]) if walls is not None else np.zeros(0, np.int64),
+                 wall_force=walls.force if walls is not None else np.zeros((0, 3)),
+                 wall_point=walls.point if walls is not None else np.zeros((0, 3)))
+
+
+def accumulate_frame(frame: Frame, grid, kernel: Kernel, species_resolved: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """The primary fields of one frame: (channels [*grid.shape, 26], species [*grid.shape, S, 14])
+    with the layout of :data:`siloflow.cg.accumulate.CHANNELS`."""
+    kind, w, h, amplitude = kernel.params()
+    n_species = frame.species_radius.size if species_resolved else 0
+    internal = tuple(reversed(grid.shape))  # z first: one row per thread
+    out = np.zeros(internal + (N_CHANNELS,))
+    out_species = np.zeros(internal + (n_species, N_SPECIES_CHANNELS))
+    position = np.ascontiguousarray(frame.position, np.float64)
+    order = np.argsort(position[:, 2], kind="stable")
+    if frame.has_contacts:
+        start, vector, force = frame.branches()
+        points, point_force = np.ascontiguousarray(frame.wall_point, np.float64), np.ascontiguousarray(frame.wall_force, np.float64)
+    else:
+        start = vector = force = points = point_force = np.zeros((0, 3))
+    low = np.minimum(start[:, 2], start[:, 2] - vector[:, 2])
+    reach = float(np.abs(vector[:, 2]).max()) if len(vector) else 0.0
+    table_x, table_w = quadrature_table()
+    common = (position, np.ascontiguousarray(frame.velocity, np.float64), np.ascontiguousarray(frame.mass, np.float64),
+              np.ascontiguousarray(frame.volume, np.float64), np.ascontiguousarray(frame.species, np.int64), order,
+              start, vector, force, np.argsort(low, kind="stable"), low, reach,
+              points, point_force, np.argsort(points[:, 2], kind="stable"), out, out_species)
+    if isinstance(grid, AxisymmetricGrid):
+        accumulate_axisymmetric(kind, w, h, amplitude, grid.r, grid.z, table_x, table_w, *common)
+    elif isinstance(grid, CartesianGrid):
+        accumulate_cartesian(kind, w, h, amplitude, grid.x, grid.y, grid.z, table_x, table_w, *common)
+    else:
+        raise TypeError(f"not a grid: {grid!r}")
+    axes = tuple(range(len(internal) - 1, -1, -1))
+    return (np.ascontiguousarray(out.transpose(axes + (len(internal),))),
+            np.ascontiguousarray(out_species.transpose(axes + (len(internal), len(internal) + 1))))
+
+
+def _tensor(values):
+    return values.reshape(values.shape[:-1] + (3, 3))
+
+
+def _outer(a, b):
+    return a[..., :, None] * b[..., None, :]
+
+
+def _pressure(stress):
+    return -np.trace(stress, axis1=-2, axis2=-1) / 3.0
+
+
+def derive(channels: np.ndarray, species: np.ndarray, species_radius: np.ndarray) -> dict[str, np.ndarray]:
+    """Derived fields from (averaged) primary fields; arrays on the grid shape (+ species first
+    for per-species fields, + (3,) or (3, 3) for vectors and tensors)."""
+    density = channels[..., CHANNELS["density"]]
+    solid = channels[..., CHANNELS["solid_fraction"]]
+    momentum = channels[..., CHANNELS["momentum"]]
+    flux = _tensor(channels[..., CHANNELS["momentum_flux"]])
+    filled = solid > EMPTY_SOLID_FRACTION
+    velocity = np.where(filled[..., None], momentum / np.where(filled, density, 1.0)[..., None], 0.0)
+    kinetic = -(flux - _outer(momentum, velocity))
+    contact = _tensor(channels[..., CHANNELS["contact_stress"]])
+    fields = {
+        "density": density, "solid_fraction": solid, "momentum": momentum, "velocity": velocity,
+        "momentum_flux": flux, "kinetic_stress": kinetic, "contact_stress": contact,
+        "stress": contact + kinetic, "wall_force_density": channels[..., CHANNELS["wall_force_density"]],
+        "kinetic_pressure": _pressure(kinetic), "contact_pressure": _pressure(contact),
+        "pressure": _pressure(contact + kinetic),
+    }
+    if species.shape[-2] == 0:
+        return fields
+    part = np.moveaxis(species, -2, 0)  # species first
+    rho_j = part[..., SPECIES_CHANNELS["density"]]
+    phi_j = part[..., SPECIES_CHANNELS["solid_fraction"]]
+    momentum_j = part[..., SPECIES_CHANNELS["momentum"]]
+    flux_j = _tensor(part[..., SPECIES_CHANNELS["momentum_flux"]])
+    filled_j = phi_j > EMPTY_SOLID_FRACTION
+    partial_kinetic = -(flux_j - _outer(momentum_j, velocity) - _outer(velocity, momentum_j)
+                        + rho_j[..., None, None] * _outer(velocity, velocity))
+    # cumulative over the species at least as large as species j (r ≥ r'; at r' = r_s: all of them)
+    by_size = np.argsort(-np.asarray(species_radius), kind="stable")
+    cumulative = np.empty_like(partial_kinetic)
+    cumulative[by_size] = np.cumsum(partial_kinetic[by_size], axis=0)
+    partial_pressure = _pressure(partial_kinetic)
+    fields.update({
+        "partial_density": rho_j, "partial_solid_fraction": phi_j, "partial_momentum": momentum_j,
+        "partial_velocity": np.where(filled_j[..., None], momentum_j / np.where(filled_j, rho_j, 1.0)[..., None], 0.0),
+        "partial_momentum_flux": flux_j, "partial_kinetic_stress": partial_kinetic,
+        "cumulative_kinetic_stress": cumulative, "partial_kinetic_pressure": partial_pressure,
+        "partial_kinetic_pressure_per_solid_fraction": np.where(filled_j, partial_pressure / np.where(filled_j, phi_j, 1.0), np.nan),
+        "cumulative_kinetic_pressure": _pressure(cumulative),
+    })
+    return fields
+
+
+UNITS = {"density": "kg/m^3", "solid_fraction": "1", "momentum": "kg/(m^2 s)", "velocity": "m/s",
+         "momentum_flux": "Pa", "kinetic_stress": "Pa", "contact_stress": "Pa", "stress": "Pa",
+         "wall_force_density": "N/m^3", "kinetic_pressure": "Pa", "contact_pressure": "Pa", "pressure": "Pa",
+         "partial_density": "kg/m^3", "partial_solid_fraction": "1", "partial_momentum": "kg/(m^2 s)",
+         "partial_velocity": "m/s", "partial_momentum_flux": "Pa", "partial_kinetic_stress": "Pa",
+         "cumulative_kinetic_stress": "Pa", "partial_kinetic_pressure": "Pa",
+         "partial_kinetic_pressure_per_solid_fraction": "Pa", "cumulative_kinetic_pressure": "Pa"}
+DESCRIPTIONS = {
+    "density": "rho = sum m phi", "solid_fraction": "sum V_i phi", "momentum": "P = sum m v phi",
+    "velocity": "V = P/rho (0 where solid fraction < 1e-6)", "momentum_flux": "K = sum m v (x) v phi",
+    "kinetic_stress": "sigma^k = -(K - P (x) V)", "contact_stress": "sigma^c (Goldhirsch, line integral along branches, walls included)",
+    "stress": "sigma^c + sigma^k", "wall_force_density": "t = sum_wall f phi(r - c): force of the walls on the particles",
+    "kinetic_pressure": "-tr(sigma^k)/3", "contact_pressure": "-tr(sigma^c)/3", "pressure": "-tr(sigma^c + sigma^k)/3",
+    "partial_density": "rho_j", "partial_solid_fraction": "phi_j", "partial_momentum": "P_j",
+    "partial_velocity": "P_j/rho_j", "partial_momentum_flux": "K_j",
+    "partial_kinetic_stress": "s^j = -sum_(p in j) m v' (x) v' phi, v' = v - V (global V, paper eq. 8)",
+    "cumulative_kinetic_stress": "sum of s^k over species with radius >= radius of species j",
+    "partial_kinetic_pressure": "-tr(s^j)/3", "partial_kinetic_pressure_per_solid_fraction": "-tr(s^j)/(3 phi_j) (NaN where phi_j < 1e-6)",
+    "cumulative_kinetic_pressure": "-tr(cumulative_kinetic_stress)/3",
+}
+
+
+class Accumulator:
+    """Time average of the primary fields over a series of frames, in ``blocks`` consecutive blocks.
+
+    ``expected`` frames are assigned to blocks in order (frame k to block ⌊k·B/n⌋); the average is
+    over all frames, the uncertainty the standard error of the block values."""
+
+    def __init__(self, grid, kernel: Kernel, species_radius, expected: int, blocks: int = 5,
+                 species_resolved: bool = True):
+        if blocks < 1:
+            raise ValueError(f"blocks must be ≥ 1, got {blocks!r}")
+        if expected < 1:
+            raise ValueError("no snapshot to coarse-grain")
+        self.grid, self.kernel, self.species_resolved = grid, kernel, species_resolved
+        self.species_radius = np.asarray(species_radius, np.float64)
+        self.expected = expected
+        self.blocks = min(blocks, expected)
+        n_species = self.species_radius.size if species_resolved else 0
+        self.sums = np.zeros((self.blocks,) + grid.shape + (N_CHANNELS,))
+        self.species_sums = np.zeros((self.blocks,) + grid.shape + (n_species, N_SPECIES_CHANNELS))
+        self.counts = np.zeros(self.blocks, np.int64)
+        self.times: list[float] = []
+        self.has_contacts = True
+
+    def add(self, frame: Frame) -> None:
+        if len(self.times) >= self.expected:
+            raise ValueError(f"more frames than the {self.expected} announced")
+        if frame.species_radius.size != self.species_radius.size:
+            raise ValueError(f"frame at t = {frame.time} has {frame.species_radius.size} species, "
+                             f"expected {self.species_radius.size}")
+        block = len(self.times) * self.blocks // self.expected
+        channels, species = accumulate_frame(frame, self.grid, self.kernel, self.species_resolved)
+        self.sums[block] += channels
+        self.species_sums[block] += species
+        self.counts[block] += 1
+        self.times.append(frame.time)
+        self.has_contacts &= frame.has_contacts
+
+    def dataset(self, attributes: dict | None = None) -> xr.Dataset:
+        """The averaged fields as an xarray Dataset (uncertainties as ``<name>_uncertainty``)."""
+        if not self.times:
+            raise ValueError("no snapshot was coarse-grained")
+        used = self.counts > 0
+        mean = derive(self.sums[used].sum(0) / self.counts.sum(), self.species_sums[used].sum(0) / self.counts.sum(),
+                      self.species_radius)
+        n_blocks = int(used.sum())
+        per_block = [derive(self.sums[b] / self.counts[b], self.species_sums[b] / self.counts[b], self.species_radius)
+                     for b in np.flatnonzero(used)] if n_blocks > 1 else []
+        grid = self.grid
+        dims = grid.dims
+        coords = dict(grid.coords())
+        coords["i"] = list(grid.components)
+        coords["j"] = list(grid.components)
+        if self.species_resolved:
+            coords["species"] = np.arange(self.species_radius.size)
+            coords["species_radius"] = ("species", self.species_radius)
+        variables = {}
+        for name, values in mean.items():
+            if not self.has_contacts and name in ("contact_stress", "contact_pressure", "stress", "pressure",
+                                                  "wall_force_density"):
+                continue
+            lead = ("species",) if name.startswith(("partial_", "cumulative_")) else ()
+            trail = {0: (), 1: ("i",), 2: ("i", "j")}[values.ndim - len(lead) - len(dims)]
+            var_dims = lead + dims + trail
+            attrs = {"units": UNITS[name], "description": DESCRIPTIONS[name]}
+            variables[name] = xr.Variable(var_dims, values, attrs)
+            if per_block:
+                spread = np.std([b[name] for b in per_block], axis=0, ddof=1) / math.sqrt(n_blocks)
+                variables[f"{name}_uncertainty"] = xr.Variable(var_dims, spread, {
+                    "units": UNITS[name], "description": f"standard error of {name} from {n_blocks} block averages"})
+        components = grid.components
+        for a, comp in enumerate(components):
+            variables[f"velocity_{comp}"] = xr.Variable(dims, mean["velocity"][..., a],
+                                                        {"units": "m/s", "description": f"V_{comp}"})
+        ds = xr.Dataset(variables, coords=coords)
+        for axis in dims:
+            ds[axis].attrs["units"] = "m"
+        ds.attrs.update({
+            "title": "siloflow coarse-grained fields", "kernel": self.kernel.describe(),
+            "kernel_name": self.kernel.name, "width": self.kernel.width, "cutoff": self.kernel.cutoff,
+            "grid": grid.describe(), "basis": "cylindrical (r, theta, z) at each point" if dims == ("r", "z") else "Cartesian",
+            "sign_convention": SIGN_CONVENTION, "snapshots": len(self.times), "blocks": n_blocks,
+            "time_first": min(self.times), "time_last": max(self.times),
+            "averaging": ("primary fields (rho, P, K, sigma^c, per-species rho_j, P_j, K_j) averaged over snapshots"
+                          + (" and exactly over the azimuth" if dims == ("r", "z") else "")
+                          + ", then V, kinetic and partial kinetic stresses formed from the averages"),
+        })
+        ds.attrs.update(attributes or {})
+        return ds
+
+
+def coarse_grain(frame: Frame, grid, kernel: Kernel, species_resolved: bool = True) -> xr.Dataset:
+    """The fields of one frame as a Dataset (no time average, no uncertainties)."""
+    accumulator = Accumulator(grid, kernel, frame.species_radius, expected=1, blocks=1,
+                              species_resolved=species_resolved)
+    accumulator.add(frame)
+    return accumulator.dataset()

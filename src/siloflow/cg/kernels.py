@@ -1,0 +1,258 @@
+"""Coarse-graining kernels φ(R) and their integrals (SPEC §7; paper §2.1, eqs. 3–8).
+
+Two kernels, both normalised exactly over their (compact) support, ∫φ dV = 1:
+
+* ``gaussian`` — the truncated Gaussian φ(R) = A exp(−|R|²/(2w²)) for |R| < c·w, with w the per-axis
+  standard deviation (MercuryCG's convention) and
+  A = 1 / ((2π)^(3/2) w³ [erf(κ/√2) − √(2/π) κ e^(−κ²/2)]), κ = c (default 4, the paper's 4w);
+* ``lucy`` — Lucy's polynomial φ(R) = 105/(16π h³) (1 + 3u)(1 − u)³, u = |R|/h < 1. Its per-axis
+  standard deviation is h/√12, so h = √12 w gives the same w as the Gaussian.
+
+The scalar functions below are Numba-compiled and take the kernel as four numbers
+(kind, w, h, A); the :class:`Kernel` object makes them.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numba as nb
+import numpy as np
+
+GAUSSIAN = 0
+LUCY = 1
+KINDS = {"gaussian": GAUSSIAN, "lucy": LUCY}
+LUCY_CUTOFF = math.sqrt(12.0)  # h / w for Lucy's kernel (same per-axis standard deviation w)
+SQRT_HALF_PI = math.sqrt(0.5 * math.pi)
+
+
+@dataclass(frozen=True)
+class Kernel:
+    """A normalised coarse-graining kernel.
+
+    name     ``gaussian`` or ``lucy``
+    width    w (m), the per-axis standard deviation
+    cutoff   c: the support radius is h = c·w (Gaussian; default 4). Lucy's h is √12 w, fixed by w.
+    """
+    name: str = "gaussian"
+    width: float = 1.0
+    cutoff: float | None = None
+
+    def __post_init__(self):
+        if self.name not in KINDS:
+            raise ValueError(f"unknown kernel {self.name!r}: choose one of {', '.join(KINDS)}")
+        if not (math.isfinite(self.width) and self.width > 0):
+            raise ValueError(f"kernel width must be a positive length, got {self.width!r}")
+        if self.name == "lucy":
+            if self.cutoff is not None and not math.isclose(self.cutoff, LUCY_CUTOFF):
+                raise ValueError(f"cutoff {self.cutoff!r} cannot be set for Lucy's kernel (its support is √12 w)")
+            object.__setattr__(self, "cutoff", LUCY_CUTOFF)
+        elif self.cutoff is None:
+            object.__setattr__(self, "cutoff", 4.0)
+        elif not (math.isfinite(self.cutoff) and 1.0 <= self.cutoff <= 10.0):
+            raise ValueError(f"cutoff must be between 1 and 10 kernel widths, got {self.cutoff!r}")
+
+    @property
+    def kind(self) -> int:
+        return KINDS[self.name]
+
+    @property
+    def support(self) -> float:
+        """h = c·w (m): φ vanishes for |R| ≥ h."""
+        return self.cutoff * self.width
+
+    @property
+    def amplitude(self) -> float:
+        """A (1/m³): the value of φ at R = 0."""
+        w, h = self.width, self.support
+        if self.name == "lucy":
+            return 105.0 / (16.0 * math.pi * h**3)
+        kappa = self.cutoff
+        mass = math.erf(kappa / math.sqrt(2.0)) - math.sqrt(2.0 / math.pi) * kappa * math.exp(-0.5 * kappa**2)
+        return 1.0 / ((2.0 * math.pi) ** 1.5 * w**3 * mass)
+
+    def params(self) -> tuple[int, float, float, float]:
+        """(kind, w, h, A) as the compiled functions take them."""
+        return self.kind, float(self.width), float(self.support), float(self.amplitude)
+
+    def __call__(self, distance) -> np.ndarray:
+        """φ at the given distances |R| (m), vectorised (for tests and plots)."""
+        d = np.asarray(distance, dtype=np.float64)
+        return np.vectorize(lambda x: kernel_value(*self.params(), x * x))(d)
+
+    def describe(self) -> str:
+        if self.name == "lucy":
+            return f"Lucy, w = {self.width:.6g} m (h = √12 w = {self.support:.6g} m)"
+        return f"truncated Gaussian, w = {self.width:.6g} m, cutoff {self.cutoff:g} w"
+
+
+def gauss_legendre(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Gauss–Legendre nodes and weights mapped to [0, 1]."""
+    x, w = np.polynomial.legendre.leggauss(n)
+    return 0.5 * (x + 1.0), 0.5 * w
+
+
+# Gauss–Legendre rules for integrands shaped like a Gaussian bump e^(−E t²) on [0, 1]: the rule
+# NODE_COUNTS[k] errs by < 1e-8 (relative) for a fall E ≤ _FALL_LIMITS[k] across the interval
+# (measured for every position of the bump's centre; tests/test_cg.py checks the moments).
+NODE_COUNTS = np.array([4, 6, 8, 12, 16, 24])
+_FALL_LIMITS = np.array([0.3, 2.0, 4.0, 12.5, 32.0, np.inf])
+
+
+def quadrature_table() -> tuple[np.ndarray, np.ndarray]:
+    """Nodes and weights on [0, 1] of each rule of NODE_COUNTS, rows padded with zeros."""
+    nodes = np.zeros((NODE_COUNTS.size, NODE_COUNTS.max()))
+    weights = np.zeros_like(nodes)
+    for k, n in enumerate(NODE_COUNTS):
+        nodes[k, :n], weights[k, :n] = gauss_legendre(int(n))
+    return nodes, weights
+
+
+@nb.njit(cache=True, inline="always")
+def quadrature_rule(fall):
+    """Index of the smallest rule good for a bump that falls by e^(−fall) across the interval."""
+    for k in range(_FALL_LIMITS.shape[0] - 1):
+        if fall <= _FALL_LIMITS[k]:
+            return k
+    return _FALL_LIMITS.shape[0] - 1
+
+
+@nb.njit(cache=True, inline="always")
+def kernel_value(kind, w, h, amplitude, distance_squared):
+    """φ(R) for |R|² = distance_squared (1/m³)."""
+    if distance_squared >= h * h:
+        return 0.0
+    if kind == GAUSSIAN:
+        return amplitude * math.exp(-0.5 * distance_squared / (w * w))
+    u = math.sqrt(distance_squared) / h
+    v = 1.0 - u
+    return amplitude * (1.0 + 3.0 * u) * v * v * v
+
+
+@nb.njit(cache=True)
+def _erf_difference(a, b):
+    """erf(b) − erf(a) without cancellation when both are far in the same tail."""
+    if a > 0.0:
+        return math.erfc(a) - math.erfc(b)
+    if b < 0.0:
+        return math.erfc(-b) - math.erfc(-a)
+    return math.erf(b) - math.erf(a)
+
+
+@nb.njit(cache=True)
+def segment_integral(kind, w, h, amplitude, ax, ay, az, bx, by, bz, table_x, table_w):
+    """ψ = ∫₀¹ φ(a + s b) ds (1/m³): the kernel integrated along the branch from the particle centre
+    x_i (s = 0) to x_i − b (s = 1), seen from r at offset a = r − x_i; b = r_ij = x_i − x_j for a pair
+    (SPEC §7, paper eq. 5).
+
+    Gaussian: exact, including the truncation: with s₀ = −a·b/|b|² and d⊥ the distance from r to the
+    line, ψ = A e^(−d⊥²/2w²) √(π/2) w/|b| [erf(|b|(s₂−s₀)/√2w) − erf(|b|(s₁−s₀)/√2w)] over the part
+    [s₁, s₂] of [0, 1] within the support. Lucy: Gauss–Legendre (the rules of ``table_x``/``table_w``,
+    :func:`quadrature_table`) on the same part, split where the branch passes closest to r (the
+    integrand has a kink there).
+    """
+    length2 = bx * bx + by * by + bz * bz
+    a2 = ax * ax + ay * ay + az * az
+    if length2 == 0.0:
+        return kernel_value(kind, w, h, amplitude, a2)
+    s0 = -(ax * bx + ay * by + az * bz) / length2
+    perpendicular2 = max(a2 - s0 * s0 * length2, 0.0)
+    room = h * h - perpendicular2
+    if room <= 0.0:
+        return 0.0
+    half = math.sqrt(room / length2)
+    s1 = max(0.0, s0 - half)
+    s2 = min(1.0, s0 + half)
+    if s1 >= s2:
+        return 0.0
+    length = math.sqrt(length2)
+    if kind == GAUSSIAN:
+        scale = length / (math.sqrt(2.0) * w)
+        return (amplitude * math.exp(-0.5 * perpendicular2 / (w * w)) * SQRT_HALF_PI * w / length
+                * _erf_difference(scale * (s1 - s0), scale * (s2 - s0)))
+    total = 0.0
+    pieces = 2 if s1 < s0 < s2 else 1
+    for piece in range(pieces):
+        lo = s1 if piece == 0 else s0
+        hi = (s0 if pieces == 2 else s2) if piece == 0 else s2
+        rule = NODE_COUNTS.size - 1  # Lucy's polynomial in |R| is not a Gaussian bump: the finest rule
+        for q in range(NODE_COUNTS[rule]):
+            s = lo + (hi - lo) * table_x[rule, q]
+            d2 = perpendicular2 + (s - s0) * (s - s0) * length2
+            total += (hi - lo) * table_w[rule, q] * kernel_value(kind, w, h, amplitude, d2)
+    return total
+
+
+@nb.njit(cache=True)
+def scaled_bessel_i012(k):
+    """e^(−k) I₀(k), e^(−k) I₁(k), e^(−k) I₂(k) by their power series Σ (k/2)^(2m+n)/(m!(m+n)!).
+
+    Used only for rings entirely inside the support, where k = rρ/w² ≤ κ²/4 (≤ 25 for κ ≤ 10): all
+    terms are positive, so the series is exact to rounding."""
+    if k == 0.0:
+        return 1.0, 0.0, 0.0
+    x = 0.25 * k * k
+    t0 = 1.0
+    t1 = 0.5 * k
+    t2 = 0.125 * k * k
+    s0 = t0
+    s1 = t1
+    s2 = t2
+    m = 1
+    while m < 200:
+        t0 *= x / (m * m)
+        t1 *= x / (m * (m + 1))
+        t2 *= x / (m * (m + 2))
+        s0 += t0
+        s1 += t1
+        s2 += t2
+        if t0 < 1e-17 * s0:
+            break
+        m += 1
+    scale = math.exp(-k)
+    return s0 * scale, s1 * scale, s2 * scale
+
+
+@nb.njit(cache=True)
+def ring_moments(kind, w, h, amplitude, r, rho, dz, table_x, table_w):
+    """Azimuthal moments of φ between the ring (r, z) and a point at (ρ, z − dz):
+    M_n = (1/2π) ∫ φ(R(Δ)) cos(nΔ) dΔ, n = 0, 1, 2, with |R|² = r² + ρ² − 2rρ cos Δ + dz² (1/m³).
+
+    M₀ is the exact ring average of the 3-D kernel; M₁ and M₂ carry vectors and tensors into the
+    cylindrical basis of the evaluation point. A ring entirely inside the support of the Gaussian
+    has the closed form A e^(−((r−ρ)²+dz²)/2w²) e^(−k) I_n(k), k = rρ/w² (regular on the axis:
+    M₁ = M₂ = 0 there); a ring cut by the support, |Δ| < θ_c, and Lucy's kernel are integrated with
+    Gauss–Legendre over [0, θ_c], the rule chosen (:func:`quadrature_rule`) from how far the
+    Gaussian falls along the arc, (h² − |R(0)|²)/2w² (≤ κ²/2); Lucy's with the finest rule.
+    """
+    near2 = (r - rho) * (r - rho) + dz * dz
+    h2 = h * h
+    if near2 >= h2:
+        return 0.0, 0.0, 0.0
+    product = r * rho
+    far2 = near2 + 4.0 * product
+    if far2 <= h2:
+        if kind == GAUSSIAN:
+            i0, i1, i2 = scaled_bessel_i012(product / (w * w))
+            g = amplitude * math.exp(-0.5 * near2 / (w * w))
+            return g * i0, g * i1, g * i2
+        arc = math.pi
+        fall = 2.0 * product / (w * w)
+    else:
+        # cos θ_c from |R|² = h²; 1 − cos θ_c = (h² − near²)/(2rρ) keeps precision for small arcs.
+        arc = 2.0 * math.asin(min(1.0, math.sqrt(0.25 * (h2 - near2) / product)))
+        fall = 0.5 * (h2 - near2) / (w * w)
+    rule = quadrature_rule(fall) if kind == GAUSSIAN else NODE_COUNTS.size - 1
+    m0 = 0.0
+    m1 = 0.0
+    m2 = 0.0
+    for q in range(NODE_COUNTS[rule]):
+        half_sine = math.sin(0.5 * arc * table_x[rule, q])
+        value = table_w[rule, q] * kernel_value(kind, w, h, amplitude, near2 + 4.0 * product * half_sine * half_sine)
+        cosine = 1.0 - 2.0 * half_sine * half_sine
+        m0 += value
+        m1 += value * cosine
+        m2 += value * (2.0 * cosine * cosine - 1.0)
+    scale = arc / math.pi
+    return m0 * scale, m1 * scale, m2 * scale

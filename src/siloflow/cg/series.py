@@ -1,0 +1,186 @@
+"""Coarse-graining a series of snapshots: a siloflow run (``snapshots.h5``) or LIGGGHTS dumps.
+
+Time in a siloflow run is counted from the opening of the orifice, as in ``flow.csv``: the
+opening is the time of the last snapshot of the ``settle_polydisperse`` phase (taken just before
+the orifice opens). Without ``t_min``/``t_max`` the steady window of ``summary.json`` is used when
+the run has one, else every snapshot of the phase.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import re
+import tomllib
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Callable
+
+import h5py
+import numpy as np
+import xarray as xr
+
+from importlib.metadata import version
+from ..io.liggghts import list_liggghts_frames, read_liggghts
+from ..io.snapshots import check_file, list_snapshots, read_snapshot
+from .fields import Accumulator, Frame, frame_from_snapshot
+from .grids import parse_grid
+from .kernels import Kernel
+
+_LENGTH = re.compile(r"\s*([0-9.]+(?:[eE][-+]?\d+)?)\s*(rb|r_b|m)?\s*")
+
+
+def parse_length(text: str, big_radius: float, name: str = "width") -> float:
+    """A length in metres from ``0.01``, ``0.01m``, ``2rb`` or ``0.5rb`` (multiples of r_b)."""
+    match = _LENGTH.fullmatch(str(text))
+    if not match:
+        raise ValueError(f"{name} {text!r} not understood: give metres (0.008) or multiples of r_b (0.5rb)")
+    value = float(match.group(1)) * (big_radius if match.group(2) in ("rb", "r_b") else 1.0)
+    if not (math.isfinite(value) and value > 0):
+        raise ValueError(f"{name} {text!r} must be a positive length")
+    return value
+
+
+@dataclass(frozen=True, eq=False)
+class Source:
+    """The snapshots chosen for averaging, with what the grid needs: ``load(k)`` gives the k-th
+    chosen snapshot as a :class:`~siloflow.cg.Frame` with its time."""
+    path: Path
+    times: list[float]
+    load: Callable[[int], Frame]
+    species_radius: np.ndarray
+    cylinder_radius: float
+    big_radius: float
+    z_range: tuple[float, float]
+    window: tuple[float, float]
+    description: str
+
+    def frames(self):
+        for k in range(len(self.times)):
+            yield self.load(k)
+
+
+def _window(times, t_min, t_max, default=(-math.inf, math.inf)) -> tuple[list[int], tuple[float, float]]:
+    lo = default[0] if t_min is None else t_min
+    hi = default[1] if t_max is None else t_max
+    if lo > hi:
+        raise ValueError(f"--t-min {lo!r} is after --t-max {hi!r}")
+    return [k for k, t in enumerate(times) if lo <= t <= hi], (lo, hi)
+
+
+def open_run(source: str | Path, t_min: float | None = None, t_max: float | None = None,
+             phase: str = "discharge") -> Source:
+    """Select the snapshots of ``phase`` with t_min ≤ t ≤ t_max from a run directory or a
+    snapshots.h5 file (a one-line ValueError when there is none)."""
+    source = Path(source)
+    path = source / "snapshots.h5" if source.is_dir() else source
+    if not path.exists():
+        raise ValueError(f"{path} does not exist")
+    check_file(path)
+    with h5py.File(path, "r") as f:
+        config = tomllib.loads(str(f.attrs["config"]))
+        resolved = json.loads(str(f.attrs["resolved"]))
+    entries = list_snapshots(path)
+    settled = [e["time"] for e in entries if e["phase"] == "settle_polydisperse"]
+    opening = settled[-1] if settled else 0.0
+    chosen = [e for e in entries if e["phase"] == phase]
+    if not chosen:
+        phases = sorted({e["phase"] for e in entries})
+        raise ValueError(f"{path} has no snapshot of phase {phase!r} (it has: {', '.join(phases) or 'none'})")
+    default = (-math.inf, math.inf)
+    summary = path.parent / "summary.json"
+    if phase == "discharge" and summary.exists():
+        steady = json.loads(summary.read_text()).get("flow", {})
+        if steady.get("steady") and steady.get("window"):
+            default = tuple(steady["window"])
+    keep, window = _window([e["time"] - opening for e in chosen], t_min, t_max, default)
+    if not keep:
+        raise ValueError(f"no {phase} snapshot in {path} between t = {window[0]:.6g} s and {window[1]:.6g} s "
+                         f"after the opening")
+    chosen = [chosen[k] for k in keep]
+    species_radius = np.asarray(resolved["species"]["radius"])
+    species_mass = np.asarray(resolved["species"]["mass"])
+    big = float(species_radius.max())
+
+    def load(k):
+        snapshot = read_snapshot(path, chosen[k]["index"])
+        frame = frame_from_snapshot(snapshot, species_mass[snapshot.species], species_radius)
+        return replace(frame, time=snapshot.time - opening)
+
+    first = load(0)
+    top = float((first.position[:, 2] + first.radius).max()) if len(first.radius) else big
+    bottom = -min(config["silo"].get("outlet_depth", 4 * big), 4 * big)
+    return Source(path=path, times=[e["time"] - opening for e in chosen], load=load, species_radius=species_radius,
+                  cylinder_radius=float(config["silo"]["cylinder_radius"]), big_radius=big, z_range=(bottom, top),
+                  window=window, description=f"{phase} snapshots {[e['index'] for e in chosen]}, time from the "
+                                             f"opening of the orifice at t = {opening:.6g} s")
+
+
+def open_liggghts(particles: str | Path, pairs: str | Path | None = None, walls: str | Path | None = None,
+                  timestep: float | None = None, t_min: float | None = None, t_max: float | None = None,
+                  cylinder_radius: float | None = None) -> Source:
+    """The frames of a LIGGGHTS particle dump (with the contacts of the same steps from the pair
+    and wall dumps; see :func:`siloflow.io.liggghts.read_liggghts`). Species are LIGGGHTS types;
+    the cylinder radius for the grid defaults to the particles' largest distance from the axis
+    plus their radius."""
+    frames = list_liggghts_frames(particles)
+    if not frames:
+        raise ValueError(f"{particles} holds no frame")
+    first, first_mass = read_liggghts(particles, None, None, frames[0][0], timestep=timestep)
+    times = [s if timestep is None else s * timestep for _, s, _ in frames]
+    keep, window = _window(times, t_min, t_max)
+    if not keep:
+        raise ValueError(f"no frame of {particles} between t = {window[0]:.6g} and {window[1]:.6g}")
+    n_species = int(first.species.max()) + 1
+    species_radius = np.array([first.radius[first.species == s].mean() if (first.species == s).any() else np.nan
+                               for s in range(n_species)])
+
+    def load(k):
+        snapshot, mass = read_liggghts(particles, pairs, walls, frames[keep[k]][0], timestep=timestep)
+        return frame_from_snapshot(snapshot, mass, species_radius)
+
+    rho = np.hypot(first.position[:, 0], first.position[:, 1]) + first.radius
+    big = float(first.radius.max())
+    return Source(path=Path(particles), times=[times[k] for k in keep], load=load, species_radius=species_radius,
+                  cylinder_radius=float(cylinder_radius or rho.max()), big_radius=big,
+                  z_range=(float((first.position[:, 2] - first.radius).min()),
+                           float((first.position[:, 2] + first.radius).max())),
+                  window=window, description=f"LIGGGHTS frames {[frames[k][0] for k in keep]}"
+                                             + ("" if timestep else " (time = step)"))
+
+
+def coarse_grain_source(source: Source, width: float, grid: str = "rz", cutoff: float | None = None,
+                     kernel: str = "gaussian", blocks: int = 5, species_resolved: bool = True,
+                     progress: Callable[[int, int], None] | None = None) -> xr.Dataset:
+    """Time-averaged fields of the selected snapshots (see :mod:`siloflow.cg.fields`)."""
+    chosen_kernel = Kernel(kernel, width, cutoff)
+    spacing = 0.5 * min(width, source.big_radius)
+    chosen_grid = parse_grid(grid, source.cylinder_radius, source.z_range, spacing)
+    accumulator = Accumulator(chosen_grid, chosen_kernel, source.species_radius, len(source.times), blocks,
+                              species_resolved)
+    for k, frame in enumerate(source.frames()):
+        accumulator.add(frame)
+        if progress:
+            progress(k + 1, len(source.times))
+    return accumulator.dataset({
+        "source": str(source.path), "selection": source.description, "siloflow_version": version("siloflow"),
+        "t_min": source.window[0], "t_max": source.window[1], "big_radius": source.big_radius,
+    })
+
+
+def write_fields(dataset: xr.Dataset, path: str | Path, force: bool = False) -> Path:
+    """Write ``dataset`` as NetCDF-4 (h5netcdf): to a temporary file first, then renamed, so an
+    existing file is replaced only by a complete one (and only with ``force``)."""
+    path = Path(path)
+    if path.exists() and not force:
+        raise ValueError(f"{path} exists; pass --force to overwrite it")
+    if not path.parent.is_dir():
+        raise ValueError(f"{path.parent} is not a directory")
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    try:
+        dataset.to_netcdf(tmp, engine="h5netcdf")
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return path

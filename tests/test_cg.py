@@ -1,0 +1,309 @@
+"""Coarse-graining (SPEC §7): kernels, exact identities, brute-force references, settled beds, CLI."""
+
+import ast
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import xarray as xr
+from scipy.integrate import quad
+from scipy.special import ive
+
+from siloflow.cg import Accumulator, AxisymmetricGrid, CartesianGrid, Frame, Kernel, coarse_grain, derive, parse_grid
+from siloflow.cg.fields import accumulate_frame
+from siloflow.cg.kernels import quadrature_table, ring_moments, scaled_bessel_i012, segment_integral
+from siloflow.cg.series import parse_length
+
+from reference import cg as ref
+
+R_B = 0.006
+RADII = np.linspace(R_B, 9 / 16 * R_B, 7)
+CYLINDER = 0.045
+
+
+def random_frame(rng, n=90, height=0.05, velocity_scale=0.3):
+    """Random polydisperse spheres in a cylinder; every overlapping pair is a contact with a random
+    force, and spheres near the cylinder or the bottom plate (z = 0) touch it at the wall point."""
+    species = rng.integers(0, RADII.size, n)
+    radius = RADII[species]
+    rho = np.sqrt(rng.uniform(0, 1, n)) * (CYLINDER - radius)
+    angle = rng.uniform(0, 2 * np.pi, n)
+    position = np.c_[rho * np.cos(angle), rho * np.sin(angle), rng.uniform(radius, height)]
+    d = np.linalg.norm(position[:, None] - position[None], axis=-1)
+    i, j = np.nonzero(np.triu(d < radius[:, None] + radius[None, :], 1))
+    walls = np.nonzero(rho > CYLINDER - 1.5 * radius)[0]
+    plate = np.nonzero(position[:, 2] < 1.5 * radius)[0]
+    cylinder_point = np.c_[CYLINDER * np.cos(angle[walls]), CYLINDER * np.sin(angle[walls]), position[walls, 2]]
+    plate_point = np.c_[position[plate, :2], np.zeros(plate.size)]
+    return Frame(time=0.0, position=position, velocity=rng.normal(0, velocity_scale, (n, 3)),
+                 mass=7520 * 4 / 3 * np.pi * radius**3, radius=radius, species=species, species_radius=RADII,
+                 pair_index=np.c_[i, j], pair_force=rng.normal(0, 1.0, (i.size, 3)),
+                 wall_index=np.r_[walls, plate], wall_force=rng.normal(0, 1.0, (walls.size + plate.size, 3)),
+                 wall_point=np.r_[cylinder_point, plate_point])
+
+
+def covering_grid(kernel, spacing, height=0.05):
+    """A Cartesian grid covering every support of a random_frame (cell centres)."""
+    reach = CYLINDER + kernel.support + 0.5 * spacing
+    axis = np.arange(-reach, reach + 1e-12, spacing)
+    return CartesianGrid(x=axis, y=axis, z=np.arange(-kernel.support - spacing, height + kernel.support + spacing, spacing))
+
+
+def _relative(a, b):
+    scale = max(np.abs(b).max(), 1e-300)
+    return np.abs(np.asarray(a) - np.asarray(b)).max() / scale
+
+
+# --- kernels ------------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("name,cutoff", [("gaussian", 3.0), ("gaussian", 4.0), ("gaussian", 6.0), ("lucy", None)])
+def test_kernel_normalised_over_its_truncated_support(name, cutoff):
+    kernel = Kernel(name, 0.004, cutoff)
+    phi = ref.kernel_function(name, kernel.width, kernel.cutoff)
+    assert kernel.amplitude == pytest.approx(float(phi(np.array(0.0))), rel=1e-12)
+    d = np.linspace(0, 1.2 * kernel.support, 57)
+    np.testing.assert_allclose(kernel(d), phi(d), rtol=1e-12, atol=0)
+    if name == "lucy":  # the same per-axis standard deviation w as the Gaussian
+        variance = quad(lambda r: 4 * np.pi * r**4 * float(phi(np.array(r))), 0, kernel.support)[0] / 3
+        assert math.sqrt(variance) == pytest.approx(kernel.width, rel=1e-10)
+
+
+def test_bad_kernels_are_refused():
+    with pytest.raises(ValueError, match="'cosine'"):
+        Kernel("cosine", 1.0)
+    with pytest.raises(ValueError, match="-1"):
+        Kernel("gaussian", -1.0)
+    with pytest.raises(ValueError, match="0.5"):
+        Kernel("gaussian", 1.0, 0.5)
+    with pytest.raises(ValueError, match="cutoff 3"):
+        Kernel("lucy", 1.0, 3.0)
+
+
+@pytest.mark.parametrize("name", ["gaussian", "lucy"])
+def test_line_integral_against_a_fine_trapezoid(rng, name):
+    """ψ along random branches (pair- and wall-sized) at random points near them. The reference's
+    trapezoid (4001 samples) errs by ≲ (jump at the cutoff) × Δs ≈ 1e-8 of the peak."""
+    kernel = Kernel(name, 0.003)
+    phi = ref.kernel_function(name, kernel.width, kernel.cutoff)
+    nodes, weights = quadrature_table()
+    for _ in range(20):
+        start = rng.normal(0, 0.002, 3)
+        vector = rng.normal(0, 1, 3) * rng.uniform(0.3, 2.0) * R_B / math.sqrt(3)
+        points = start - rng.uniform(-0.3, 1.3) * vector + rng.normal(0, kernel.support / 2, (25, 3))
+        expected = ref.line_integral(phi, points, start, vector)
+        got = [segment_integral(*kernel.params(), *(p - start), *vector, nodes, weights) for p in points]
+        assert np.abs(np.array(got) - expected).max() < (1e-7 if name == "gaussian" else 1e-6) * kernel.amplitude
+
+
+def test_scaled_bessel_series_matches_scipy():
+    for k in [0.0, 1e-8, 0.3, 1.0, 4.0, 9.0, 25.0]:
+        np.testing.assert_allclose(scaled_bessel_i012(k), [ive(0, k), ive(1, k), ive(2, k)], rtol=1e-13, atol=1e-300)
+
+
+@pytest.mark.parametrize("name,cutoff", [("gaussian", 4.0), ("gaussian", 6.0), ("lucy", None)])
+def test_ring_moments_against_adaptive_quadrature(rng, name, cutoff):
+    """Cut rings (Gauss–Legendre) and whole rings (Bessel closed form) against scipy's quad."""
+    kernel = Kernel(name, 0.004, cutoff)
+    kind, w, h, amplitude = kernel.params()
+    nodes, weights = quadrature_table()
+    phi = ref.kernel_function(name, w, kernel.cutoff)
+    cases = [(0.0, 0.01, 0.003), (0.002, 0.001, 0.004), (0.02, 0.021, 0.001), (0.05, 0.05, 0.0)]
+    cases += [tuple(x) for x in rng.uniform([0, 0, -h], [3 * h, 3 * h, h], (12, 3))]
+    for r, rho, dz in cases:
+        got = ring_moments(kind, w, h, amplitude, r, rho, dz, nodes, weights)
+        for n in range(3):
+            f = lambda t: float(phi(np.array(math.sqrt(max(r * r + rho * rho - 2 * r * rho * math.cos(t) + dz * dz, 0)))))
+            edge = math.acos(np.clip((r * r + rho * rho + dz * dz - h * h) / (2 * r * rho), -1, 1)) if r * rho else math.pi
+            expected = quad(lambda t: f(t) * math.cos(n * t), 0, edge, epsabs=0, epsrel=1e-12, limit=200)[0] / math.pi
+            assert abs(got[n] - expected) < 1e-9 * amplitude, (r, rho, dz, n)
+
+
+# --- exact identities on a 3-D grid -------------------------------------------------------------------
+
+def test_integrals_give_mass_momentum_and_virial(rng):
+    """∫ρ dV = Σm, ∫φ_s dV = ΣV, ∫P dV = Σ m v, ∫σ^c dV = −Σ f ⊗ branch. With c = 6 the kernel
+    jumps by e^(−18) at its edge and the midpoint sum over a grid of spacing w/2 is exact to ~1e-8
+    for a smooth Gaussian, so 1e-7 relative is a tight bound."""
+    frame = random_frame(rng)
+    kernel = Kernel("gaussian", 0.004, 6.0)
+    grid = covering_grid(kernel, 0.5 * kernel.width)
+    ds = coarse_grain(frame, grid, kernel)
+    dV = 0.5**3 * kernel.width**3
+    assert float(ds.density.sum()) * dV == pytest.approx(frame.mass.sum(), rel=1e-7)
+    assert float(ds.solid_fraction.sum()) * dV == pytest.approx(frame.volume.sum(), rel=1e-7)
+    np.testing.assert_allclose(ds.momentum.sum(("x", "y", "z")) * dV, frame.mass @ frame.velocity,
+                               rtol=0, atol=1e-7 * np.abs(frame.mass[:, None] * frame.velocity).sum())
+    start, vector, force = frame.branches()
+    virial = -np.einsum("ca,cb->ab", force, vector)
+    got = ds.contact_stress.sum(("x", "y", "z")).values * dV
+    assert _relative(got, virial) < 1e-7
+
+
+def test_divergence_of_contact_stress_balances_contact_forces(rng):
+    """∇·σ^c + t = Σ_i F_i φ(r − x_i) pointwise (Goldhirsch). Central differences of 4th order,
+    step δ = w/40, c = 5: truncation error ~ (δ/w)⁴ ≈ 4e-7 of the scale. The kernel jumps by
+    e^(−12.5) at its edge; points whose stencil crosses an edge are not used."""
+    frame = random_frame(rng, n=60)
+    kernel = Kernel("gaussian", 0.004, 5.0)
+    h, delta = kernel.support, kernel.width / 40
+    start, vector, _ = frame.branches()
+    force = frame.contact_force()
+    candidates = rng.uniform([-CYLINDER, -CYLINDER, 0.0], [CYLINDER, CYLINDER, 0.05], (400, 3))
+
+    def clear(p):
+        d = np.linalg.norm(frame.position - p, axis=1)
+        dw = np.linalg.norm(frame.wall_point - p, axis=1)
+        s = np.clip(np.einsum("ca,ca->c", p - start, -vector) / np.einsum("ca,ca->c", vector, vector), 0, 1)
+        dc = np.linalg.norm(p - (start - s[:, None] * vector), axis=1)
+        return min(np.abs(np.r_[d, dw, dc] - h).min(), 1.0) > 3 * delta and (d < h).any()
+
+    points = [p for p in candidates if clear(p)][:25]
+    assert len(points) >= 15
+    offsets = np.array([-2, -1, 1, 2]) * delta
+    stencil = np.array([1, -8, 8, -1]) / (12 * delta)
+    phi = ref.kernel_function("gaussian", kernel.width, kernel.cutoff)
+    scale = np.abs(force).max() * kernel.amplitude
+    for p in points:
+        grid = CartesianGrid(x=p[0] + np.r_[offsets[:2], 0, offsets[2:]], y=p[1] + np.r_[offsets[:2], 0, offsets[2:]],
+                             z=p[2] + np.r_[offsets[:2], 0, offsets[2:]])
+        channels, _ = accumulate_frame(frame, grid, kernel, species_resolved=False)
+        sigma = channels[..., 14:23].reshape(5, 5, 5, 3, 3)
+        divergence = (stencil @ sigma[[0, 1, 3, 4], 2, 2, :, 0] + stencil @ sigma[2, [0, 1, 3, 4], 2, :, 1]
+                      + stencil @ sigma[2, 2, [0, 1, 3, 4], :, 2])
+        wall = channels[2, 2, 2, 23:26]
+        expected = phi(np.linalg.norm(frame.position - p, axis=1)) @ force
+        assert np.abs(divergence + wall - expected).max() < 2e-6 * scale
+
+
+def test_species_fields_sum_to_the_totals(rng):
+    frame = random_frame(rng)
+    kernel = Kernel("gaussian", 0.005)
+    for grid in (AxisymmetricGrid(r=np.linspace(0, CYLINDER, 12), z=np.linspace(0, 0.05, 9)),
+                 CartesianGrid(x=np.linspace(-0.04, 0.04, 7), y=np.linspace(-0.04, 0.04, 6), z=np.linspace(0, 0.05, 5))):
+        ds = coarse_grain(frame, grid, kernel)
+        tol = 1e-12
+        assert _relative(ds.partial_density.sum("species"), ds.density) < tol
+        assert _relative(ds.partial_solid_fraction.sum("species"), ds.solid_fraction) < tol
+        assert _relative(ds.partial_kinetic_stress.sum("species"), ds.kinetic_stress) < tol
+        smallest = int(np.argmin(RADII))
+        assert _relative(ds.cumulative_kinetic_stress.isel(species=smallest), ds.kinetic_stress) < tol
+        largest = int(np.argmax(RADII))
+        assert _relative(ds.cumulative_kinetic_stress.isel(species=largest),
+                         ds.partial_kinetic_stress.isel(species=largest)) < tol
+        assert _relative(ds.kinetic_pressure, -np.trace(ds.kinetic_stress.values, axis1=-2, axis2=-1) / 3) < tol
+
+
+def test_rigid_translation_has_no_kinetic_stress(rng):
+    """σ^k ≡ 0 when every particle moves with the same velocity: any on a Cartesian grid; along the
+    axis on an (r, z) grid (a sideways translation is not axisymmetric, and its azimuthal average
+    is a genuine velocity fluctuation about V = 0)."""
+    frame = random_frame(rng)
+    n = len(frame.mass)
+    for grid, velocity in ((CartesianGrid(x=np.linspace(-0.04, 0.04, 9), y=np.linspace(-0.04, 0.04, 8),
+                                          z=np.linspace(0, 0.05, 7)), [0.3, -0.2, -1.1]),
+                           (AxisymmetricGrid(r=np.linspace(0, CYLINDER, 10), z=np.linspace(0, 0.05, 8)), [0, 0, -1.1])):
+        moving = Frame(**{**frame.__dict__, "velocity": np.tile(velocity, (n, 1))})
+        ds = coarse_grain(moving, grid, Kernel("gaussian", 0.005))
+        scale = float(ds.momentum_flux.max())
+        assert float(np.abs(ds.kinetic_stress).max()) < 1e-12 * scale
+        assert float(np.abs(ds.partial_kinetic_stress).max()) < 1e-12 * scale
+        filled = (ds.solid_fraction > 0.01).values
+        assert np.abs(ds.velocity.values[filled] - velocity).max() < 1e-12
+
+
+# --- against brute force -------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("name", ["gaussian", "lucy"])
+def test_cartesian_fields_equal_brute_force(rng, name):
+    frame = random_frame(rng, n=50)
+    kernel = Kernel(name, 0.004)
+    grid = CartesianGrid(x=np.linspace(-0.04, 0.04, 5), y=np.linspace(-0.03, 0.035, 4), z=np.linspace(0.0, 0.05, 6))
+    channels, _ = accumulate_frame(frame, grid, kernel, species_resolved=False)
+    points = np.stack(np.meshgrid(grid.x, grid.y, grid.z, indexing="ij"), -1).reshape(-1, 3)
+    # Simpson's rule errs by ≲ (the Gaussian's jump at its cutoff, 3e-4 A) × Δs across the jump
+    expected = ref.fields_at(points, frame, ref.kernel_function(name, kernel.width, kernel.cutoff), samples=20001,
+                             support=kernel.support)
+    got = channels.reshape(-1, 26)
+    tol = 1e-7 if name == "gaussian" else 2e-6  # the reference's quadrature; Lucy's Gauss–Legendre
+    assert _relative(got[:, 0], expected["density"]) < 1e-12
+    assert _relative(got[:, 2:5], expected["momentum"]) < 1e-12
+    assert _relative(got[:, 5:14], expected["momentum_flux"].reshape(-1, 9)) < 1e-12
+    assert _relative(got[:, 14:23], expected["contact_stress"].reshape(-1, 9)) < tol
+    assert _relative(got[:, 23:26], expected["wall_force_density"]) < 1e-12
+
+
+@pytest.mark.parametrize("name,cutoff", [("gaussian", 6.0), ("lucy", None)])
+def test_axisymmetric_fields_equal_ring_averages(rng, name, cutoff):
+    """On the axis, in the bulk and next to the cylinder wall the (r, z) fields equal the 3-D
+    fields averaged over 1024 azimuths, components in the local cylindrical basis. The trapezoid
+    in θ is spectrally accurate for a smooth periodic integrand but only first order across the
+    Gaussian's jump at its cutoff (measured: 3e-6 of the field at c = 4 with 2048 azimuths, 1e-7
+    with 32768), so the reference uses c = 6 (jump e^(−18)) and Lucy's kernel (no jump); the
+    moments of cut rings at c = 4 are checked against adaptive quadrature above."""
+    frame = random_frame(rng, n=70)
+    kernel = Kernel(name, 0.005, cutoff)
+    grid = AxisymmetricGrid(r=np.array([0.0, 0.02, CYLINDER - 0.002]), z=np.array([0.012, 0.03]))
+    channels, _ = accumulate_frame(frame, grid, kernel, species_resolved=False)
+    phi = ref.kernel_function(name, kernel.width, kernel.cutoff)
+    names = {"density": slice(0, 1), "momentum": slice(2, 5), "momentum_flux": slice(5, 14),
+             "contact_stress": slice(14, 23), "wall_force_density": slice(23, 26)}
+    expected = {(ir, iz): ref.ring_average(r, z, frame, phi, kernel.support, n_theta=1024)
+                for ir, r in enumerate(grid.r) for iz, z in enumerate(grid.z)}
+    for field, channel in names.items():
+        scale = max(np.abs(e[field]).max() for e in expected.values())  # the field's size over these points
+        for (ir, iz), e in expected.items():
+            got = channels[ir, iz, channel]
+            assert np.abs(got - np.ravel(e[field])).max() < 2e-6 * scale, (field, grid.r[ir], grid.z[iz])
+
+
+# --- averaging ---------------------------------------------------------------------------------------
+
+def test_time_average_forms_kinetic_stress_from_averaged_fields(rng):
+    frames = [random_frame(np.random.default_rng(seed)) for seed in (1, 2, 3, 4)]
+    grid = AxisymmetricGrid(r=np.linspace(0, CYLINDER, 8), z=np.linspace(0, 0.05, 7))
+    kernel = Kernel("gaussian", 0.006)
+    acc = Accumulator(grid, kernel, RADII, expected=4, blocks=2)
+    for f in frames:
+        acc.add(f)
+    ds = acc.dataset()
+    primaries = [accumulate_frame(f, grid, kernel) for f in frames]
+    mean = derive(sum(p[0] for p in primaries) / 4, sum(p[1] for p in primaries) / 4, RADII)
+    np.testing.assert_allclose(ds.kinetic_stress.values, mean["kinetic_stress"], rtol=1e-12, atol=1e-12)
+    blocks = [derive((primaries[0][0] + primaries[1][0]) / 2, (primaries[0][1] + primaries[1][1]) / 2, RADII),
+              derive((primaries[2][0] + primaries[3][0]) / 2, (primaries[2][1] + primaries[3][1]) / 2, RADII)]
+    spread = np.abs(blocks[0]["density"] - blocks[1]["density"]) / 2  # std (ddof 1) of two / √2
+    np.testing.assert_allclose(ds.density_uncertainty.values, spread, rtol=1e-10, atol=1e-12)
+    assert ds.attrs["snapshots"] == 4 and ds.attrs["blocks"] == 2
+    with pytest.raises(ValueError, match="more frames"):
+        acc.add(frames[0])
+
+
+def test_length_and_grid_parsing():
+    assert parse_length("0.5rb", 0.01) == pytest.approx(0.005)
+    assert parse_length("2rb", 0.01) == pytest.approx(0.02)
+    assert parse_length("0.004", 0.01) == 0.004
+    assert parse_length("4e-3m", 0.01) == 0.004
+    for bad in ("-1rb", "0", "wide", "2 parsecs"):
+        with pytest.raises(ValueError, match="width"):
+            parse_length(bad, 0.01)
+    grid = parse_grid("rz:16x40", 0.1, (0.0, 0.4), 0.01)
+    assert grid.shape == (16, 40) and grid.r[0] == 0 and grid.r[-1] == pytest.approx(0.1)
+    assert parse_grid("xz:10x20", 0.1, (0.0, 0.4), 0.01).shape == (10, 1, 20)
+    assert parse_grid("rz", 0.1, (0.0, 0.4), 0.01).shape == (10, 40)
+    for bad in ("polar", "rz:16", "xyz:1x2"):
+        with pytest.raises(ValueError, match="grid"):
+            parse_grid(bad, 0.1, (0.0, 0.4), 0.01)
+
+
+def test_coarse_graining_does_not_import_the_engine():
+    """io, cg and analysis read snapshots; they never import the engine or the experiments."""
+    package = Path(__file__).parents[1] / "src" / "siloflow"
+    for layer in ("cg", "io", "analysis"):
+        for path in (package / layer).glob("*.py"):
+            for node in ast.walk(ast.parse(path.read_text())):
+                if isinstance(node, ast.ImportFrom):
+                    module = ("." * node.level) + (node.module or "")
+                    assert not any(part in module for part in ("engine", "experiments")), (path, module)
+                    if node.level == 2 and node.module is None:
+                        assert not {a.name for a in node.names} & {"engine", "experiments"}, path
