@@ -1,8 +1,8 @@
 """Coarse-graining speed: all fields of one dense snapshot on an axisymmetric (r, z) grid.
 
 The snapshot is a dense random polydisperse packing (the paper's 7 species, a jittered cubic
-lattice of spacing 1.5 r_b filling a cylinder, ~3 contacts per particle, Hooke forces from the
-overlaps plus a tangential part): its statistics, not its physics, set the cost. Each size is
+lattice of spacing 1.36 r_b filling a cylinder: 2.6 contacts per particle, every overlapping pair
+a contact with a Hooke force plus a tangential part): its counts, not its physics, set the cost. Each size is
 timed at each width (the first call per grid compiles and is not timed; the second is).
 
     python benchmarks/cg.py                                   # 100,000 in R_c = 32 r_b, 64 x 256
@@ -27,8 +27,8 @@ R_B = 1 / 64
 RADII = np.linspace(R_B, 9 / 16 * R_B, 7)
 
 
-def dense_snapshot(n: int, cylinder_rb: float, rng) -> Frame:
-    spacing = 1.5 * R_B
+def dense_snapshot(n: int, cylinder_rb: float, rng, spacing_rb: float = 1.36) -> Frame:
+    spacing = spacing_rb * R_B
     cylinder = cylinder_rb * R_B
     ticks = np.arange(-cylinder + R_B, cylinder - R_B, spacing)
     xy = np.array([(x, y) for x in ticks for y in ticks if math.hypot(x, y) < cylinder - R_B])
@@ -59,12 +59,13 @@ def main():
     p.add_argument("--cylinder", type=float, default=32.0, help="silo radius in r_b")
     p.add_argument("--grid", default="64x256", help="NRxNZ")
     p.add_argument("--widths", type=float, nargs="+", default=[0.5, 2.0], help="w in r_b")
+    p.add_argument("--spacing", type=float, default=1.36, help="lattice spacing in r_b (sets the contact count)")
     p.add_argument("--json", action="store_true")
     args = p.parse_args()
     rng = np.random.default_rng(1)
     rows = []
     for n in args.sizes:
-        frame = dense_snapshot(n, args.cylinder, rng)
+        frame = dense_snapshot(n, args.cylinder, rng, args.spacing)
         top = float(frame.position[:, 2].max() + R_B)
         grid = parse_grid(f"rz:{args.grid}", args.cylinder * R_B, (0.0, top), R_B)
         for width in args.widths:

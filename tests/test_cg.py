@@ -115,7 +115,8 @@ def test_ring_moments_against_adaptive_quadrature(rng, name, cutoff):
         for n in range(3):
             f = lambda t: float(phi(np.array(math.sqrt(max(r * r + rho * rho - 2 * r * rho * math.cos(t) + dz * dz, 0)))))
             edge = math.acos(np.clip((r * r + rho * rho + dz * dz - h * h) / (2 * r * rho), -1, 1)) if r * rho else math.pi
-            expected = quad(lambda t: f(t) * math.cos(n * t), 0, edge, epsabs=0, epsrel=1e-12, limit=200)[0] / math.pi
+            expected = quad(lambda t: f(t) * math.cos(n * t), 0, edge, epsabs=1e-13 * amplitude, epsrel=1e-11,
+                            limit=200)[0] / math.pi
             assert abs(got[n] - expected) < 1e-9 * amplitude, (r, rho, dz, n)
 
 

@@ -5,8 +5,8 @@ reaches it (they are sorted by height, so a binary search finds them) and adds t
 to its own points only, so threads never write to the same memory and need no atomics. The cost
 is proportional to (particles + branches × nodes) × grid points inside the kernel's support.
 
-Channels of ``out[iz, ..., channel]`` (``CHANNELS``) and of ``out_species[iz, ..., species, channel]``
-(``SPECIES_CHANNELS``); vectors and tensors are in the grid's basis — (x, y, z) for a Cartesian
+Channels of ``out[point, channel]`` (``CHANNELS``) and of ``out_species[point·S + species, channel]``
+(``SPECIES_CHANNELS``), points numbered with z slowest; vectors and tensors are in the grid's basis — (x, y, z) for a Cartesian
 grid, (r, θ, z) of the evaluation point for an axisymmetric one; tensors row-major, first index the
 force (or velocity) component, second the branch (or velocity) component.
 """
@@ -43,38 +43,37 @@ def _basis(x, y):
 
 
 @nb.njit(cache=True, inline="always")
-def _add_ring_tensor(target, base, fr, ft, fz, br, bt, bz, m0, m1, m2, scale):
+def _add_ring_tensor(target, index, base, fr, ft, fz, br, bt, bz, m0, m1, m2, scale):
     """Ring average of scale·f⊗b in the cylindrical basis of the ring, with f, b in the basis of the
     source point: the odd moments of the even kernel vanish, cos² → (M₀+M₂)/2, sin² → (M₀−M₂)/2."""
     cc = 0.5 * (m0 + m2) * scale
     ss = 0.5 * (m0 - m2) * scale
     c1 = m1 * scale
     c0 = m0 * scale
-    target[base + 0] += fr * br * cc + ft * bt * ss
-    target[base + 1] += fr * bt * cc - ft * br * ss
-    target[base + 2] += fr * bz * c1
-    target[base + 3] += ft * br * cc - fr * bt * ss
-    target[base + 4] += fr * br * ss + ft * bt * cc
-    target[base + 5] += ft * bz * c1
-    target[base + 6] += fz * br * c1
-    target[base + 7] += fz * bt * c1
-    target[base + 8] += fz * bz * c0
+    target[index, base + 0] += fr * br * cc + ft * bt * ss
+    target[index, base + 1] += fr * bt * cc - ft * br * ss
+    target[index, base + 2] += fr * bz * c1
+    target[index, base + 3] += ft * br * cc - fr * bt * ss
+    target[index, base + 4] += fr * br * ss + ft * bt * cc
+    target[index, base + 5] += ft * bz * c1
+    target[index, base + 6] += fz * br * c1
+    target[index, base + 7] += fz * bt * c1
+    target[index, base + 8] += fz * bz * c0
 
 
 @nb.njit(cache=True, inline="always")
-def _add_tensor(target, base, fx, fy, fz, bx, by, bz, scale):
-    target[base + 0] += fx * bx * scale
-    target[base + 1] += fx * by * scale
-    target[base + 2] += fx * bz * scale
-    target[base + 3] += fy * bx * scale
-    target[base + 4] += fy * by * scale
-    target[base + 5] += fy * bz * scale
-    target[base + 6] += fz * bx * scale
-    target[base + 7] += fz * by * scale
-    target[base + 8] += fz * bz * scale
+def _add_particle(target, index, m, volume, v1, v2, v3, m0, m1, m2):
+    """A particle's density, volume, momentum and momentum flux with ring moments M₀, M₁, M₂
+    (on a Cartesian grid all three are φ, and the ring formulas reduce to the plain products)."""
+    target[index, 0] += m * m0
+    target[index, 1] += volume * m0
+    target[index, _MOMENTUM + 0] += m * v1 * m1
+    target[index, _MOMENTUM + 1] += m * v2 * m1
+    target[index, _MOMENTUM + 2] += m * v3 * m0
+    _add_ring_tensor(target, index, _FLUX, v1, v2, v3, v1, v2, v3, m0, m1, m2, m)
 
 
-_SAMPLES = 17  # samples along a branch to bracket where it enters and leaves a ring's support
+_SAMPLES = 7  # samples along a branch to bracket where it enters and leaves a ring's support
 
 
 @nb.njit(cache=True)
@@ -105,9 +104,10 @@ def _support_intervals(r, z, sx, sy, sz, bx, by, bz, h2, intervals):
             side = 0
             root = b
             for _ in range(60):
+                previous_root = root
                 root = (a * fb - b * fa) / (fb - fa)
                 f_root = _ring_gap(r, z, sx, sy, sz, bx, by, bz, root, h2)
-                if f_root == 0.0 or b - a < 1e-14:
+                if f_root == 0.0 or abs(root - previous_root) < 1e-12:
                     break
                 if (f_root < 0.0) == (fa < 0.0):
                     a, fa = root, f_root
@@ -139,7 +139,9 @@ def accumulate_axisymmetric(kind, w, h, amplitude, r_grid, z_grid, table_x, tabl
                             position, velocity, mass, volume, species, order,
                             branch_start, branch_vector, branch_force, branch_order, branch_low, branch_reach,
                             point_position, point_force, point_order, out, out_species):
-    """Add one snapshot to ``out[iz, ir, :]`` and ``out_species[iz, ir, s, :]`` on the (r, z) grid.
+    """Add one snapshot to ``out[iz·n_r + ir, :]`` and ``out_species[(iz·n_r + ir)·S + s, :]`` on
+    the (r, z) grid (flat arrays: views of a shared array inside the parallel loop would make the
+    threads contend for its reference count).
 
     Particles: position/velocity (N, 3), mass, volume (N,), species (N,) (negative: not resolved),
     ``order`` sorts them by z. Branches (pair and wall contacts): the segment from ``branch_start``
@@ -147,14 +149,13 @@ def accumulate_axisymmetric(kind, w, h, amplitude, r_grid, z_grid, table_x, tabl
     sorts them by their lowest z ``branch_low``; ``branch_reach`` is the largest z extent. Point
     forces (wall contact points) give the wall force density Σ f φ(r − c)."""
     h2 = h * h
-    n_species = out_species.shape[2]
+    n_r = r_grid.shape[0]
+    n_species = out_species.shape[0] // (n_r * z_grid.shape[0])
     z_sorted = position[order, 2]
     low_sorted = branch_low[branch_order]
     point_z_sorted = point_position[point_order, 2]
     for iz in nb.prange(z_grid.shape[0]):
         z = z_grid[iz]
-        row = out[iz]
-        row_species = out_species[iz]
         first, last = _window(z_sorted, z - h, z + h)
         for k in range(first, last):
             i = order[k]
@@ -171,21 +172,10 @@ def accumulate_axisymmetric(kind, w, h, amplitude, r_grid, z_grid, table_x, tabl
                 m0, m1, m2 = ring_moments(kind, w, h, amplitude, r_grid[ir], rho, dz, table_x, table_w)
                 if m0 == 0.0:
                     continue
-                target = row[ir]
-                target[0] += m * m0
-                target[1] += volume[i] * m0
-                target[_MOMENTUM + 0] += m * vr * m1
-                target[_MOMENTUM + 1] += m * vt * m1
-                target[_MOMENTUM + 2] += m * vz * m0
-                _add_ring_tensor(target, _FLUX, vr, vt, vz, vr, vt, vz, m0, m1, m2, m)
+                point = iz * n_r + ir
+                _add_particle(out, point, m, volume[i], vr, vt, vz, m0, m1, m2)
                 if 0 <= s < n_species:
-                    part = row_species[ir, s]
-                    part[0] += m * m0
-                    part[1] += volume[i] * m0
-                    part[_MOMENTUM + 0] += m * vr * m1
-                    part[_MOMENTUM + 1] += m * vt * m1
-                    part[_MOMENTUM + 2] += m * vz * m0
-                    _add_ring_tensor(part, _FLUX, vr, vt, vz, vr, vt, vz, m0, m1, m2, m)
+                    _add_particle(out_species, point * n_species + s, m, volume[i], vr, vt, vz, m0, m1, m2)
         intervals = np.empty(2 * _SAMPLES)
         first, last = _window(low_sorted, z - h - branch_reach, z + h)
         for k in range(first, last):
@@ -202,7 +192,9 @@ def accumulate_axisymmetric(kind, w, h, amplitude, r_grid, z_grid, table_x, tabl
             closest = min(max((sx * bx + sy * by) / length_xy, 0.0), 1.0) if length_xy > 0.0 else 0.0
             rho_min = math.hypot(sx - closest * bx, sy - closest * by)
             rho_max = max(math.hypot(sx, sy), math.hypot(sx - bx, sy - by))
-            lo, hi = _window(r_grid, rho_min - h, rho_max + h)
+            gap = max(0.0, min(sz, sz - bz) - z, z - max(sz, sz - bz))
+            reach = math.sqrt(max(h2 - gap * gap, 0.0))
+            lo, hi = _window(r_grid, rho_min - reach, rho_max + reach)
             for ir in range(lo, hi):
                 r = r_grid[ir]
                 n_intervals = _support_intervals(r, z, sx, sy, sz, bx, by, bz, h2, intervals)
@@ -215,7 +207,7 @@ def accumulate_axisymmetric(kind, w, h, amplitude, r_grid, z_grid, table_x, tabl
                         rho, ca, sa = _basis(sx - s_q * bx, sy - s_q * by)
                         m0, m1, m2 = ring_moments(kind, w, h, amplitude, r, rho, z - (sz - s_q * bz), table_x, table_w)
                         if m0 != 0.0:
-                            _add_ring_tensor(row[ir], _STRESS, ca * fx + sa * fy, -sa * fx + ca * fy, fz,
+                            _add_ring_tensor(out, iz * n_r + ir, _STRESS, ca * fx + sa * fy, -sa * fx + ca * fy, fz,
                                              ca * bx + sa * by, -sa * bx + ca * by, bz, m0, m1, m2,
                                              -span * table_w[rule, q])
         first, last = _window(point_z_sorted, z - h, z + h)
@@ -229,9 +221,9 @@ def accumulate_axisymmetric(kind, w, h, amplitude, r_grid, z_grid, table_x, tabl
             lo, hi = _window(r_grid, rho - reach, rho + reach)
             for ir in range(lo, hi):
                 m0, m1, m2 = ring_moments(kind, w, h, amplitude, r_grid[ir], rho, dz, table_x, table_w)
-                row[ir, _WALL + 0] += fr * m1
-                row[ir, _WALL + 1] += ft * m1
-                row[ir, _WALL + 2] += point_force[p, 2] * m0
+                out[iz * n_r + ir, _WALL + 0] += fr * m1
+                out[iz * n_r + ir, _WALL + 1] += ft * m1
+                out[iz * n_r + ir, _WALL + 2] += point_force[p, 2] * m0
 
 
 @nb.njit(cache=True, parallel=True)
@@ -239,17 +231,16 @@ def accumulate_cartesian(kind, w, h, amplitude, x_grid, y_grid, z_grid, table_x,
                          position, velocity, mass, volume, species, order,
                          branch_start, branch_vector, branch_force, branch_order, branch_low, branch_reach,
                          point_position, point_force, point_order, out, out_species):
-    """As :func:`accumulate_axisymmetric` on a Cartesian grid: ``out[iz, iy, ix, :]``. The Gaussian's
+    """As :func:`accumulate_axisymmetric` on a Cartesian grid: ``out[(iz·n_y + iy)·n_x + ix, :]``. The Gaussian's
     line integral is exact (erf); Lucy's uses Gauss–Legendre (:func:`~.kernels.segment_integral`)."""
     h2 = h * h
-    n_species = out_species.shape[3]
+    n_x, n_y = x_grid.shape[0], y_grid.shape[0]
+    n_species = out_species.shape[0] // (n_x * n_y * z_grid.shape[0])
     z_sorted = position[order, 2]
     low_sorted = branch_low[branch_order]
     point_z_sorted = point_position[point_order, 2]
     for iz in nb.prange(z_grid.shape[0]):
         z = z_grid[iz]
-        plane = out[iz]
-        plane_species = out_species[iz]
         first, last = _window(z_sorted, z - h, z + h)
         for k in range(first, last):
             i = order[k]
@@ -267,21 +258,10 @@ def accumulate_cartesian(kind, w, h, amplitude, x_grid, y_grid, z_grid, table_x,
                     phi = kernel_value(kind, w, h, amplitude, dx * dx + dy * dy + dz * dz)
                     if phi == 0.0:
                         continue
-                    target = plane[iy, ix]
-                    target[0] += m * phi
-                    target[1] += volume[i] * phi
-                    target[_MOMENTUM + 0] += m * vx * phi
-                    target[_MOMENTUM + 1] += m * vy * phi
-                    target[_MOMENTUM + 2] += m * vz * phi
-                    _add_tensor(target, _FLUX, vx, vy, vz, vx, vy, vz, m * phi)
+                    point = (iz * n_y + iy) * n_x + ix
+                    _add_particle(out, point, m, volume[i], vx, vy, vz, phi, phi, phi)
                     if 0 <= s < n_species:
-                        part = plane_species[iy, ix, s]
-                        part[0] += m * phi
-                        part[1] += volume[i] * phi
-                        part[_MOMENTUM + 0] += m * vx * phi
-                        part[_MOMENTUM + 1] += m * vy * phi
-                        part[_MOMENTUM + 2] += m * vz * phi
-                        _add_tensor(part, _FLUX, vx, vy, vz, vx, vy, vz, m * phi)
+                        _add_particle(out_species, point * n_species + s, m, volume[i], vx, vy, vz, phi, phi, phi)
         first, last = _window(low_sorted, z - h - branch_reach, z + h)
         for k in range(first, last):
             c = branch_order[k]
@@ -296,8 +276,8 @@ def accumulate_cartesian(kind, w, h, amplitude, x_grid, y_grid, z_grid, table_x,
                     psi = segment_integral(kind, w, h, amplitude, x_grid[ix] - sx, y_grid[iy] - sy, z - sz,
                                            bx, by, bz, table_x, table_w)
                     if psi != 0.0:
-                        _add_tensor(plane[iy, ix], _STRESS, branch_force[c, 0], branch_force[c, 1],
-                                    branch_force[c, 2], bx, by, bz, -psi)
+                        _add_ring_tensor(out, (iz * n_y + iy) * n_x + ix, _STRESS, branch_force[c, 0],
+                                         branch_force[c, 1], branch_force[c, 2], bx, by, bz, psi, psi, psi, -1.0)
         first, last = _window(point_z_sorted, z - h, z + h)
         for k in range(first, last):
             p = point_order[k]
@@ -310,4 +290,4 @@ def accumulate_cartesian(kind, w, h, amplitude, x_grid, y_grid, z_grid, table_x,
                     phi = kernel_value(kind, w, h, amplitude, d2)
                     if phi != 0.0:
                         for a in range(3):
-                            plane[iy, ix, _WALL + a] += point_force[p, a] * phi
+                            out[(iz * n_y + iy) * n_x + ix, _WALL + a] += point_force[p, a] * phi

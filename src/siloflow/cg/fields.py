@@ -130,7 +130,8 @@ def accumulate_frame(frame: Frame, grid, kernel: Kernel, species_resolved: bool 
     common = (position, np.ascontiguousarray(frame.velocity, np.float64), np.ascontiguousarray(frame.mass, np.float64),
               np.ascontiguousarray(frame.volume, np.float64), np.ascontiguousarray(frame.species, np.int64), order,
               start, vector, force, np.argsort(low, kind="stable"), low, reach,
-              points, point_force, np.argsort(points[:, 2], kind="stable"), out, out_species)
+              points, point_force, np.argsort(points[:, 2], kind="stable"), out.reshape(-1, N_CHANNELS),
+              out_species.reshape(-1, N_SPECIES_CHANNELS))
     if isinstance(grid, AxisymmetricGrid):
         accumulate_axisymmetric(kind, w, h, amplitude, grid.r, grid.z, table_x, table_w, *common)
     elif isinstance(grid, CartesianGrid):

@@ -237,16 +237,29 @@ def ring_moments(kind, w, h, amplitude, r, rho, dz, table_x, table_w):
             i0, i1, i2 = scaled_bessel_i012(product / (w * w))
             g = amplitude * math.exp(-0.5 * near2 / (w * w))
             return g * i0, g * i1, g * i2
-        arc = math.pi
+        half_sine_edge = 1.0
         fall = 2.0 * product / (w * w)
     else:
-        # cos θ_c from |R|² = h²; 1 − cos θ_c = (h² − near²)/(2rρ) keeps precision for small arcs.
-        arc = 2.0 * math.asin(min(1.0, math.sqrt(0.25 * (h2 - near2) / product)))
+        # sin(θ_c/2) from |R|² = h²: 4rρ sin²(θ_c/2) = h² − |R(0)|², exact for small arcs too
+        half_sine_edge = min(1.0, math.sqrt(0.25 * (h2 - near2) / product))
         fall = 0.5 * (h2 - near2) / (w * w)
     rule = quadrature_rule(fall) if kind == GAUSSIAN else NODE_COUNTS.size - 1
     m0 = 0.0
     m1 = 0.0
     m2 = 0.0
+    if half_sine_edge <= 0.7:
+        # in t = sin(Δ/2): dΔ = 2 dt/√(1 − t²), cos Δ = 1 − 2t² (no sine per node; the factor
+        # 1/√(1 − t²) ≤ 1.4 is smooth on arcs up to 2 asin 0.7)
+        for q in range(NODE_COUNTS[rule]):
+            t = half_sine_edge * table_x[rule, q]
+            value = table_w[rule, q] * kernel_value(kind, w, h, amplitude, near2 + 4.0 * product * t * t) / math.sqrt(1.0 - t * t)
+            cosine = 1.0 - 2.0 * t * t
+            m0 += value
+            m1 += value * cosine
+            m2 += value * (2.0 * cosine * cosine - 1.0)
+        scale = 2.0 * half_sine_edge / math.pi
+        return m0 * scale, m1 * scale, m2 * scale
+    arc = 2.0 * math.asin(half_sine_edge)
     for q in range(NODE_COUNTS[rule]):
         half_sine = math.sin(0.5 * arc * table_x[rule, q])
         value = table_w[rule, q] * kernel_value(kind, w, h, amplitude, near2 + 4.0 * product * half_sine * half_sine)
