@@ -278,6 +278,9 @@ def test_time_average_forms_kinetic_stress_from_averaged_fields(rng):
     assert ds.attrs["snapshots"] == 4 and ds.attrs["blocks"] == 2
     with pytest.raises(ValueError, match="more frames"):
         acc.add(frames[0])
+    huge = CartesianGrid(x=np.arange(400.0), y=np.arange(400.0), z=np.arange(400.0))
+    with pytest.raises(ValueError, match="xyz:400x400x400 .* GiB"):
+        Accumulator(huge, kernel, RADII, expected=4, blocks=2)
 
 
 def test_length_and_grid_parsing():

@@ -255,7 +255,7 @@ def parser() -> argparse.ArgumentParser:
     cg.add_argument("--phase", default="discharge", help="snapshots of this phase (default discharge)")
     cg.add_argument("--blocks", type=int, default=5, help="blocks for the uncertainties (default 5)")
     cg.add_argument("--species-resolved", action=argparse.BooleanOptionalAction, default=True,
-                    help="per-species momentum and partial kinetic stresses (default on)")
+                    help="per-species fields: partial densities, velocities, kinetic stresses (default on)")
     cg.add_argument("--pairs", help="LIGGGHTS: dump local of compute pair/gran/local")
     cg.add_argument("--walls", help="LIGGGHTS: dump local of compute wall/gran/local")
     cg.add_argument("--timestep", type=float, help="LIGGGHTS: the time step (s), so that times are in seconds")

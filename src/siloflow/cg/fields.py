@@ -33,6 +33,7 @@ from .accumulate import (CHANNELS, N_CHANNELS, N_SPECIES_CHANNELS, SPECIES_CHANN
 from .grids import AxisymmetricGrid, CartesianGrid
 from .kernels import Kernel, quadrature_table
 
+MEMORY_LIMIT = 8 * 2**30  # bytes of block sums an Accumulator may hold
 EMPTY_SOLID_FRACTION = 1e-6  # below this the velocity is set to 0 (SPEC §7: "0 where ρ ≈ 0")
 SIGN_CONVENTION = ("stress is tension-positive (sigma = -sum f (x) branch psi for contacts); pressure p = -tr(sigma)/3 "
                    "is positive under compression; tensor index 1 = force/velocity component, index 2 = branch/velocity "
@@ -238,6 +239,10 @@ class Accumulator:
         self.expected = expected
         self.blocks = min(blocks, expected)
         n_species = self.species_radius.size if species_resolved else 0
+        needed = 8 * self.blocks * math.prod(grid.shape) * (N_CHANNELS + n_species * N_SPECIES_CHANNELS)
+        if needed > MEMORY_LIMIT:
+            raise ValueError(f"grid {grid.describe()} with {self.blocks} blocks and {n_species} species needs "
+                             f"{needed / 2**30:.1f} GiB: use a coarser grid, fewer --blocks or --no-species-resolved")
         self.sums = np.zeros((self.blocks,) + grid.shape + (N_CHANNELS,))
         self.species_sums = np.zeros((self.blocks,) + grid.shape + (n_species, N_SPECIES_CHANNELS))
         self.counts = np.zeros(self.blocks, np.int64)
