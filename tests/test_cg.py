@@ -10,10 +10,10 @@ import xarray as xr
 from scipy.integrate import quad
 from scipy.special import ive
 
-from siloflow.cg import Accumulator, AxisymmetricGrid, CartesianGrid, Frame, Kernel, coarse_grain, derive, parse_grid
+from siloflow.cg import (Accumulator, AxisymmetricGrid, CartesianGrid, Frame, Kernel, coarse_grain, derive, parse_grid,
+                         parse_length)
 from siloflow.cg.fields import accumulate_frame
 from siloflow.cg.kernels import quadrature_table, ring_moments, scaled_bessel_i012, segment_integral
-from siloflow.cg.series import parse_length
 
 from reference import cg as ref
 

@@ -22,8 +22,7 @@ from conftest import gas_in_cylinder
 from scipy.special import erf
 
 import siloflow as sf
-from siloflow.cg import CartesianGrid, Kernel, coarse_grain, frame_from_snapshot, parse_grid
-from siloflow.cg.series import open_liggghts, open_run
+from siloflow.cg import CartesianGrid, Kernel, coarse_grain, frame_from_snapshot, open_liggghts, open_run, parse_grid
 from siloflow.cli import main
 from siloflow.io import SnapshotWriter, read_liggghts, read_snapshot
 
@@ -178,10 +177,13 @@ def test_cg_command_on_a_run_and_on_liggghts_dumps(siloflow_bed, tmp_path, capsy
     assert "--force" in capsys.readouterr().err
     for bad, words in ((["--width=-2rb"], "'-2rb'"), (["--width", "1rb", "--grid", "polar"], "'polar'"),
                        (["--width", "1rb", "--t-min", "5"], "no discharge snapshot"),
-                       (["--width", "1rb", "--phase", "gas"], "'gas'"), (["--width", "1rb", "--cutoff", "0.1"], "0.1")):
-        assert main(["cg", str(directory), *bad, "--out", str(tmp_path / "x.nc")]) == 2
+                       (["--width", "1rb", "--phase", "gas"], "'gas'"), (["--width", "1rb", "--cutoff", "0.1"], "0.1"),
+                       (["--width", "1rb", "--blocks", "0"], "0"), (["--width", "1rb", "--kernel", "lucy", "--cutoff", "3"], "3")):
+        assert main(["cg", str(directory), *bad, "--out", str(tmp_path / "x.nc")]) == 2, bad
         err = capsys.readouterr().err
         assert words in err and err.count("\n") == 1, err
+    assert main(["cg", str(directory), "--width", "1rb", "--out", str(tmp_path / "missing" / "x.nc")]) == 2
+    assert "missing" in capsys.readouterr().err
     assert (directory / "fields.nc").read_bytes() == before and not (tmp_path / "x.nc").exists()
     out = tmp_path / "liggghts.nc"
     assert main(["cg", str(LIGGGHTS / "bed.dump"), "--pairs", str(LIGGGHTS / "pairs.dump"), "--walls",

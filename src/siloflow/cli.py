@@ -173,7 +173,7 @@ def _cmd_export(args) -> int:
 
 
 def _cmd_cg(args) -> int:
-    from .cg.series import coarse_grain_source, open_liggghts, open_run, parse_length, write_fields
+    from .cg import coarse_grain_source, open_liggghts, open_run, parse_length, write_fields
 
     if args.pairs or args.walls or is_liggghts_dump(args.source):
         source = open_liggghts(args.source, args.pairs, args.walls, args.timestep, args.t_min, args.t_max,
@@ -184,6 +184,8 @@ def _cmd_cg(args) -> int:
     out = Path(args.out) if args.out else source.path.parent / "fields.nc"
     if out.exists() and not args.force:  # before the work, not after it
         raise RunError(f"{out} exists; pass --force to overwrite it")
+    if not out.parent.is_dir():
+        raise RunError(f"--out {out}: {out.parent} is not a directory")
     console = Console()
     n = len(source.times)
     print(f"coarse-graining {n} snapshot(s) of {source.path}: {source.description}; w = {width:.4g} m, "
