@@ -24,6 +24,7 @@ from scipy.special import erf
 import siloflow as sf
 from siloflow.cg import CartesianGrid, Kernel, coarse_grain, frame_from_snapshot, open_liggghts, open_run, parse_grid
 from siloflow.cli import main
+from siloflow.experiments.silo import snapshot_arrays
 from siloflow.io import SnapshotWriter, read_liggghts, read_snapshot
 
 from reference import cg as ref
@@ -69,14 +70,7 @@ def siloflow_bed(tmp_path_factory):
     writer = SnapshotWriter(directory / "snapshots.h5", {
         "config": tomli_w.dumps({"silo": {"cylinder_radius": cylinder, "outlet_depth": 4 * r_b}}),
         "resolved": json.dumps({"species": {"radius": list(species.radius), "mass": list(masses)}})})
-    c = engine.contacts()
-    particles = {"id": engine.ids, "species": engine.species, "radius": engine.radii, "position": engine.positions,
-                 "velocity": engine.velocities, "angular_velocity": engine.angular_velocities,
-                 "orientation": engine.orientations}
-    tables = {"contacts": dict(pair=c.pairs, force=c.pair_force, point=c.pair_point, overlap=c.pair_overlap,
-                               spring=c.pair_spring),
-              "wall_contacts": dict(pair=c.wall_pairs, force=c.wall_force, point=c.wall_point,
-                                    overlap=c.wall_overlap, spring=c.wall_spring)}
+    particles, tables = snapshot_arrays(engine)
     for k, phase in enumerate(["settle_polydisperse", "discharge", "discharge", "discharge"]):
         writer.append(engine.time + 0.1 * k, engine.steps + k, phase, particles, **tables)
     snapshot = read_snapshot(directory / "snapshots.h5", -1)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import sys
@@ -191,14 +192,16 @@ def _cmd_cg(args) -> int:
     print(f"coarse-graining {n} snapshot(s) of {source.path}: {source.description}; w = {width:.4g} m, "
           f"grid {args.grid}")
     if console.is_terminal and not args.plain:
-        with Progress(TextColumn("[bold]coarse-graining"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
-                      TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(), console=console) as bar:
-            task = bar.add_task("cg", total=n)
-            dataset = coarse_grain_source(source, width, args.grid, args.cutoff, args.kernel, args.blocks,
-                                       args.species_resolved, lambda k, total: bar.update(task, completed=k))
+        bar = Progress(TextColumn("[bold]coarse-graining"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
+                       TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(), console=console)
+        task = bar.add_task("cg", total=n)
+        progress = lambda k, total: bar.update(task, completed=k)  # noqa: E731
     else:
+        bar = contextlib.nullcontext()
+        progress = lambda k, total: print(f"snapshot {k}/{total}", flush=True)  # noqa: E731
+    with bar:
         dataset = coarse_grain_source(source, width, args.grid, args.cutoff, args.kernel, args.blocks,
-                                   args.species_resolved, lambda k, total: print(f"snapshot {k}/{total}", flush=True))
+                                      args.species_resolved, progress)
     write_fields(dataset, out, force=args.force)
     print(f"wrote {out} ({dataset.attrs['grid']}, {dataset.attrs['kernel']}, {n} snapshot(s), "
           f"{dataset.attrs['blocks']} block(s))")

@@ -136,24 +136,22 @@ def _support_intervals(r, z, sx, sy, sz, bx, by, bz, h2, intervals):
 
 @nb.njit(cache=True, parallel=True)
 def accumulate_axisymmetric(kind, w, h, amplitude, r_grid, z_grid, table_x, table_w,
-                            position, velocity, mass, volume, species, order,
-                            branch_start, branch_vector, branch_force, branch_order, branch_low, branch_reach,
-                            point_position, point_force, point_order, out, out_species):
+                            position, velocity, mass, volume, species, order, z_sorted,
+                            branch_start, branch_vector, branch_force, branch_order, low_sorted, branch_reach,
+                            point_position, point_force, point_order, point_z_sorted, out, out_species):
     """Add one snapshot to ``out[iz·n_r + ir, :]`` and ``out_species[(iz·n_r + ir)·S + s, :]`` on
     the (r, z) grid (flat arrays: views of a shared array inside the parallel loop would make the
     threads contend for its reference count).
 
     Particles: position/velocity (N, 3), mass, volume (N,), species (N,) (negative: not resolved),
-    ``order`` sorts them by z. Branches (pair and wall contacts): the segment from ``branch_start``
-    to ``branch_start − branch_vector`` carrying ``branch_force`` (σ^c −= f ⊗ b ψ); ``branch_order``
-    sorts them by their lowest z ``branch_low``; ``branch_reach`` is the largest z extent. Point
-    forces (wall contact points) give the wall force density Σ f φ(r − c)."""
+    ``order`` sorts them by z, ``z_sorted`` their heights in that order. Branches (pair and wall
+    contacts): the segment from ``branch_start`` to ``branch_start − branch_vector`` carrying
+    ``branch_force`` (σ^c −= f ⊗ b ψ); ``branch_order`` sorts them by their lowest z, ``low_sorted``
+    in that order; ``branch_reach`` is the largest z extent. Point forces (wall contact points,
+    sorted by ``point_order``, heights ``point_z_sorted``) give the wall force density Σ f φ(r − c)."""
     h2 = h * h
     n_r = r_grid.shape[0]
     n_species = out_species.shape[0] // (n_r * z_grid.shape[0])
-    z_sorted = position[order, 2]
-    low_sorted = branch_low[branch_order]
-    point_z_sorted = point_position[point_order, 2]
     for iz in nb.prange(z_grid.shape[0]):
         z = z_grid[iz]
         first, last = _window(z_sorted, z - h, z + h)
@@ -228,17 +226,14 @@ def accumulate_axisymmetric(kind, w, h, amplitude, r_grid, z_grid, table_x, tabl
 
 @nb.njit(cache=True, parallel=True)
 def accumulate_cartesian(kind, w, h, amplitude, x_grid, y_grid, z_grid, table_x, table_w,
-                         position, velocity, mass, volume, species, order,
-                         branch_start, branch_vector, branch_force, branch_order, branch_low, branch_reach,
-                         point_position, point_force, point_order, out, out_species):
+                         position, velocity, mass, volume, species, order, z_sorted,
+                         branch_start, branch_vector, branch_force, branch_order, low_sorted, branch_reach,
+                         point_position, point_force, point_order, point_z_sorted, out, out_species):
     """As :func:`accumulate_axisymmetric` on a Cartesian grid: ``out[(iz·n_y + iy)·n_x + ix, :]``. The Gaussian's
     line integral is exact (erf); Lucy's uses Gauss–Legendre (:func:`~.kernels.segment_integral`)."""
     h2 = h * h
     n_x, n_y = x_grid.shape[0], y_grid.shape[0]
     n_species = out_species.shape[0] // (n_x * n_y * z_grid.shape[0])
-    z_sorted = position[order, 2]
-    low_sorted = branch_low[branch_order]
-    point_z_sorted = point_position[point_order, 2]
     for iz in nb.prange(z_grid.shape[0]):
         z = z_grid[iz]
         first, last = _window(z_sorted, z - h, z + h)

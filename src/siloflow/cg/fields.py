@@ -127,11 +127,13 @@ def accumulate_frame(frame: Frame, grid, kernel: Kernel, species_resolved: bool 
         start = vector = force = points = point_force = np.zeros((0, 3))
     low = np.minimum(start[:, 2], start[:, 2] - vector[:, 2])
     reach = float(np.abs(vector[:, 2]).max()) if len(vector) else 0.0
+    branch_order = np.argsort(low, kind="stable")
+    point_order = np.argsort(points[:, 2], kind="stable")
     table_x, table_w = quadrature_table()
     common = (position, np.ascontiguousarray(frame.velocity, np.float64), np.ascontiguousarray(frame.mass, np.float64),
               np.ascontiguousarray(frame.volume, np.float64), np.ascontiguousarray(frame.species, np.int64), order,
-              start, vector, force, np.argsort(low, kind="stable"), low, reach,
-              points, point_force, np.argsort(points[:, 2], kind="stable"), out.reshape(-1, N_CHANNELS),
+              position[order, 2], start, vector, force, branch_order, low[branch_order], reach,
+              points, point_force, point_order, points[point_order, 2], out.reshape(-1, N_CHANNELS),
               out_species.reshape(-1, N_SPECIES_CHANNELS))
     if isinstance(grid, AxisymmetricGrid):
         accumulate_axisymmetric(kind, w, h, amplitude, grid.r, grid.z, table_x, table_w, *common)

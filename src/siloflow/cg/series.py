@@ -108,7 +108,7 @@ def open_run(source: str | Path, t_min: float | None = None, t_max: float | None
         frame = frame_from_snapshot(snapshot, species_mass[snapshot.species], species_radius)
         return replace(frame, time=snapshot.time - opening)
 
-    first = load(0)
+    first = read_snapshot(path, chosen[0]["index"])
     top = float((first.position[:, 2] + first.radius).max()) if len(first.radius) else big
     bottom = -min(config["silo"].get("outlet_depth", 4 * big), 4 * big)
     return Source(path=path, times=[e["time"] - opening for e in chosen], load=load, species_radius=species_radius,

@@ -180,16 +180,7 @@ class SiloRun:
 
     def _snapshot(self) -> None:
         e = self.engine
-        c = e.contacts() if self.config.output.snapshot_contacts else None
-        particles = {"id": e.ids, "species": e.species, "radius": e.radii, "position": e.positions,
-                     "velocity": e.velocities, "angular_velocity": e.angular_velocities,
-                     "orientation": e.orientations}
-        tables = {}
-        if c is not None:
-            tables = {"contacts": dict(pair=c.pairs, force=c.pair_force, point=c.pair_point, overlap=c.pair_overlap,
-                                       spring=c.pair_spring),
-                      "wall_contacts": dict(pair=c.wall_pairs, force=c.wall_force, point=c.wall_point,
-                                            overlap=c.wall_overlap, spring=c.wall_spring)}
+        particles, tables = snapshot_arrays(e, self.config.output.snapshot_contacts)
         if self._snapshots is None:
             self._snapshots = SnapshotWriter(self.directory / "snapshots.h5", {
                 "config": self.config.to_toml(), "resolved": json.dumps(self.config.resolved())})
@@ -378,6 +369,22 @@ class SiloRun:
             return summary
         finally:
             self.reporter.stop()
+
+
+def snapshot_arrays(engine, contacts: bool = True) -> tuple[dict, dict]:
+    """The engine's particles and (optionally) contacts as the arguments of
+    :meth:`siloflow.io.SnapshotWriter.append`: (particles, {"contacts": ..., "wall_contacts": ...})."""
+    e = engine
+    particles = {"id": e.ids, "species": e.species, "radius": e.radii, "position": e.positions,
+                 "velocity": e.velocities, "angular_velocity": e.angular_velocities, "orientation": e.orientations}
+    if not contacts:
+        return particles, {}
+    c = e.contacts()
+    return particles, {
+        "contacts": dict(pair=c.pairs, force=c.pair_force, point=c.pair_point, overlap=c.pair_overlap,
+                         spring=c.pair_spring),
+        "wall_contacts": dict(pair=c.wall_pairs, force=c.wall_force, point=c.wall_point, overlap=c.wall_overlap,
+                              spring=c.wall_spring)}
 
 
 def run_directory_info(directory: str | Path) -> dict:

@@ -201,6 +201,15 @@ def _rows(path, fr: _Frame) -> np.ndarray:
     return data
 
 
+def is_liggghts_dump(path: str | Path) -> bool:
+    """True when ``path`` is a file (or .gz) that starts like a LIGGGHTS/LAMMPS text dump."""
+    path = Path(path)
+    if not path.is_file():
+        return False
+    with _open(path) as f:
+        return f.read(14) == b"ITEM: TIMESTEP"
+
+
 def list_liggghts_frames(path: str | Path) -> list[tuple[int, int, int]]:
     """(frame index, step, row count) of every frame of a LIGGGHTS dump file (atoms for a
     ``dump custom``, entries for a ``dump local``)."""
@@ -642,4 +651,4 @@ def read_liggghts(particles_path: str | Path, pairs_path: str | Path | None = No
     return snapshot, mass
 
 
-__all__ = ["read_liggghts", "list_liggghts_frames", "read_dump_frame", "KEYWORD_ORDER"]
+__all__ = ["read_liggghts", "list_liggghts_frames", "is_liggghts_dump", "read_dump_frame", "KEYWORD_ORDER"]
