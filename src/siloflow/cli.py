@@ -1,4 +1,4 @@
-"""Command line: ``siloflow run | info | config | export-vtu``."""
+"""Command line: ``siloflow run | info | config | export-vtu | cg | reproduce``."""
 
 from __future__ import annotations
 
@@ -134,7 +134,7 @@ def _cmd_info(args) -> int:
     if summary:
         flow = summary["flow"]
         if flow.get("steady"):
-            for key in ("W_f", "W_r", "phi_bulk", "v_s"):
+            for key in (k for k in ("W_f", "W_r", "phi_bulk", "v_s") if k in flow):
                 print(f"{key:<10} {flow[key]['mean']:.4g} ± {flow[key]['uncertainty']:.2g} {flow[key]['unit']}")
             print(f"window     {flow['window'][0]:.4g} – {flow['window'][1]:.4g} s after the opening "
                   f"(stationary: {flow['stationary']})")
@@ -208,6 +208,40 @@ def _cmd_cg(args) -> int:
     return 0
 
 
+def _lengths_in_rb(value: str) -> list[float]:
+    """``4,4.5rb,6`` → [4.0, 4.5, 6.0] (multiples of r_b)."""
+    out = []
+    for item in value.split(","):
+        text = item.strip().removesuffix("rb").removesuffix("r_b")
+        try:
+            out.append(float(text))
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{item.strip()!r} is not a length in r_b (e.g. 4.5 or 4.5rb)") from None
+    return out
+
+
+def _cmd_reproduce(args) -> int:
+    from .reproduce import make_plan, reproduce
+
+    plan = make_plan(args.preset, args.plan, apertures=args.apertures, widths=args.widths)
+    if args.report_only:
+        from .report import build_report
+        path = build_report(args.out)
+        print(f"wrote {path}")
+        return 0
+    print(f"reproduce ({args.plan or plan.preset}): {plan.base_config().particles.count} particles, apertures "
+          f"{', '.join(f'{a:g}' for a in plan.apertures)} r_b, widths {', '.join(f'{w:g}' for w in plan.widths)} r_b, "
+          f"into {args.out}", flush=True)
+    outcome = reproduce(plan, args.out, scheduler=args.scheduler, workers=args.workers,
+                        log=lambda line: print(line, flush=True))
+    print(f"wrote {outcome.report} and {outcome.directory / 'figures'}/")
+    if outcome.failed:
+        print(f"siloflow: {len(outcome.failed)} task(s) failed: {', '.join(outcome.failed)}; run the same command "
+              "again to retry them", file=sys.stderr)
+        return 1
+    return 0
+
+
 def _threads(value: str) -> int:
     n = int(value)
     if n < 1:
@@ -269,6 +303,18 @@ def parser() -> argparse.ArgumentParser:
     cg.add_argument("--force", action="store_true", help="overwrite an existing output file")
     cg.add_argument("--plain", action="store_true", help="plain lines instead of a progress bar")
     cg.set_defaults(func=_cmd_cg)
+
+    rep = sub.add_parser("reproduce", help="the paper's figures: a sweep over orifice radii, coarse-grained, "
+                                           "with report.html")
+    rep.add_argument("--preset", choices=["tiny", "small", "paper"], help="the scale (default tiny)")
+    rep.add_argument("--plan", help="TOML file of plan keys (may name its preset; see docs/reproduce.md)")
+    rep.add_argument("--out", type=Path, required=True, help="sweep directory (an interrupted sweep continues)")
+    rep.add_argument("--apertures", type=_lengths_in_rb, help="orifice radii in r_b, e.g. 3.5,4,4.5")
+    rep.add_argument("--widths", type=_lengths_in_rb, help="coarse-graining widths in r_b, e.g. 0.5,1,2")
+    rep.add_argument("--scheduler", help="address of a running Dask scheduler (default: a LocalCluster)")
+    rep.add_argument("--workers", type=_threads, help="LocalCluster worker processes (default: one per core)")
+    rep.add_argument("--report-only", action="store_true", help="only redraw the figures and report.html")
+    rep.set_defaults(func=_cmd_reproduce)
     return p
 
 

@@ -74,18 +74,20 @@ def fit_slope(t, y) -> float:
 
 
 def summarize_flow(table: dict[str, np.ndarray], cylinder_radius: float, density: float,
-                   blocks: int = 5) -> dict:
+                   blocks: int = 5, surface: bool = True) -> dict:
     """Steady-state summary of a discharge table (columns t, W_f, h_s, phi_bulk, ...).
 
     The window is where both W_f and (if present) the per-row W_r are steady (:func:`steady_window`;
     the free surface starts to move later than the outlet flow). W_f: block average of the per-row outlet flow over the steady window (its mean is exactly
     Δmass_out / Δt). W_r = v_s π R_c² ρ_p φ_bulk per block, v_s = −(slope of the mean
     free-surface height h_s fitted in the block), φ_bulk the block mean; mean and uncertainty
-    over the blocks. ``stationary`` compares the window's two halves (|Δ| ≤ 3 σ_Δ).
+    over the blocks. ``stationary`` compares the window's two halves (|Δ| ≤ 3 σ_Δ). With
+    ``surface=False`` (reinsert mode: the free surface does not descend) only W_f is summarised.
     """
     t, w = table["t"], table["W_f"]
     out: dict = {"rows": int(t.size), "blocks": blocks}
-    windows = [steady_window(table[name], blocks) for name in ("W_f", "W_r") if name in table]
+    names = ("W_f", "W_r") if surface else ("W_f",)
+    windows = [steady_window(table[name], blocks) for name in names if name in table]
     i0 = max((win[0] for win in windows if win), default=0)
     i1 = min((win[1] for win in windows if win), default=0)
     out["steady"] = all(windows) and i1 - i0 >= 2 * blocks
@@ -95,6 +97,12 @@ def summarize_flow(table: dict[str, np.ndarray], cylinder_radius: float, density
     out["window"] = [float(t[i0] - (t[1] - t[0])), float(t[i1 - 1])]  # row i covers (t_i − Δ, t_i]
     mean, err = block_average(w[i0:i1], blocks)
     out["W_f"] = {"mean": mean, "uncertainty": err, "unit": "kg/s"}
+    half = (i1 - i0) // 2
+    halves = [block_average(w[i0 + k * half: i0 + (k + 1) * half], max(2, blocks // 2)) for k in range(2)]
+    gap = abs(halves[0][0] - halves[1][0])
+    out["stationary"] = bool(gap <= 3 * math.hypot(halves[0][1], halves[1][1]))
+    if not surface:
+        return out
     area = math.pi * cylinder_radius**2
     v_s, phi, w_r = [], [], []
     for b in range(blocks):
@@ -107,8 +115,4 @@ def summarize_flow(table: dict[str, np.ndarray], cylinder_radius: float, density
     for name, values, unit in (("W_r", w_r, "kg/s"), ("v_s", v_s, "m/s"), ("phi_bulk", phi, "")):
         out[name] = {"mean": float(np.mean(values)),
                      "uncertainty": float(np.std(values, ddof=1) / math.sqrt(blocks)), "unit": unit}
-    half = (i1 - i0) // 2
-    halves = [block_average(w[i0 + k * half: i0 + (k + 1) * half], max(2, blocks // 2)) for k in range(2)]
-    gap = abs(halves[0][0] - halves[1][0])
-    out["stationary"] = bool(gap <= 3 * math.hypot(halves[0][1], halves[1][1]))
     return out

@@ -1,10 +1,10 @@
 """Experiments drive the engine: the silo protocol, its configuration, measurements and checkpoints."""
 
 from .checkpoint import CheckpointError, read_checkpoint, write_checkpoint
-from .config import PRESETS, Config, ConfigError, config_from_dict, load_config
+from .config import PRESETS, Config, ConfigError, config_from_dict, load_config, merge_config
 from .gas import drop_on_pile, granular_gas
 from .silo import FLOW_COLUMNS, PHASES, RunError, SiloRun, run_directory_info
 
-__all__ = ["Config", "ConfigError", "PRESETS", "load_config", "config_from_dict", "SiloRun", "RunError",
+__all__ = ["Config", "ConfigError", "PRESETS", "load_config", "config_from_dict", "merge_config", "SiloRun", "RunError",
            "run_directory_info", "PHASES", "FLOW_COLUMNS", "granular_gas", "drop_on_pile", "CheckpointError",
            "read_checkpoint", "write_checkpoint"]

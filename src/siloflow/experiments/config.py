@@ -259,11 +259,12 @@ PRESETS: dict[str, dict] = {
 }
 
 
-def _merge(base: dict, top: dict) -> dict:
+def merge_config(base: dict, top: dict) -> dict:
+    """``base`` with the keys of ``top`` put over it, section by section (nested dicts merged)."""
     out = copy.deepcopy(base)
     for key, value in top.items():
         if isinstance(value, dict) and isinstance(out.get(key), dict):
-            out[key] = _merge(out[key], value)
+            out[key] = merge_config(out[key], value)
         else:
             out[key] = value
     return out
@@ -292,7 +293,7 @@ def config_from_dict(data: dict, source: str = "config", preset: str | None = No
     if name is not None:
         if name not in PRESETS:
             raise ConfigError(f"{source}: preset = {name!r} is not one of {', '.join(PRESETS)}")
-        data = _merge(PRESETS[name], data)
+        data = merge_config(PRESETS[name], data)
         data["preset"] = name
     try:
         return Config.model_validate(data)

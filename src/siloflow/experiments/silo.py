@@ -163,6 +163,51 @@ class SiloRun:
         run._log(f"resumed from {path.name} (phase {state['phase']}, t = {engine.time:.6g} s)")
         return run
 
+    @classmethod
+    def branch(cls, bed: str | Path, config: Config, directory: str | Path, threads: int | None = None,
+               reporter=None) -> SiloRun:
+        """A new run in ``directory`` whose discharge starts from the settled bed of the run in
+        ``bed`` (one that stopped at the opening, see :meth:`run`). ``config`` may differ from the
+        bed's only in what acts after the opening (``DISCHARGE_KEYS``), so that one settled bed
+        serves a sweep over orifice radii exactly as the paper's protocol would for each."""
+        bed, directory = Path(bed), Path(directory)
+        try:
+            bed_config = load_config(bed / "config.toml")
+        except ConfigError as error:
+            raise RunError(f"bed {bed}: {error}") from None
+        mismatch = _first_difference(_before_opening(bed_config), _before_opening(config))
+        if mismatch:
+            raise RunError(f"bed {bed} was settled with {mismatch[0]} = {mismatch[1]!r}, the run asks for "
+                           f"{mismatch[2]!r}")
+        found = checkpoints(bed / "checkpoints")
+        if not found:
+            raise RunError(f"bed {bed} has no checkpoint: it has not settled yet")
+        path, engine_state, state, _ = latest_checkpoint(bed / "checkpoints")
+        if state["phase"] != "discharge" or state["row"] != 0:
+            raise RunError(f"bed {bed} is not stopped at the opening of the orifice (phase {state['phase']}, "
+                           f"row {state['row']})")
+        existing = [name for name in (*RUN_FILES, "checkpoints") if (directory / name).exists()]
+        if existing:
+            raise RunError(f"{directory} already holds a run ({existing[0]}); resume it instead")
+        directory.mkdir(parents=True, exist_ok=True)
+        engine = Engine.from_state(engine_state, species_table=config.species_table(),
+                                   material=config.material.material(), walls=config.silo.silo(),
+                                   gravity=(0.0, 0.0, -config.numerics.gravity), threads=threads,
+                                   skin=config.numerics.skin)
+        run = cls(directory, config, engine, state, threads, reporter)
+        (directory / "config.toml").write_text(config.to_toml())
+        _write_json(directory / "resolved.json", config.resolved())
+        run._write_headers()
+        shutil.copyfile(bed / "settling.csv", directory / "settling.csv")
+        if (bed / "snapshots.h5").exists():  # the bed's phases, so the opening time is known to cg
+            shutil.copyfile(bed / "snapshots.h5", directory / "snapshots.h5")
+            run._snapshots = SnapshotWriter(directory / "snapshots.h5")
+            run._snapshots.keep_first(state["snapshots"])
+        run._log(f"branched from the settled bed {bed} ({path.name}): R = {config.silo.orifice_radius:.4g} m, "
+                 f"outlet {config.protocol.outlet_mode}")
+        run._checkpoint()
+        return run
+
     # ------------------------------------------------------------------ files
     def _write_headers(self):
         (self.directory / "flow.csv").write_text(",".join(FLOW_COLUMNS) + "\n")
@@ -329,7 +374,7 @@ class SiloRun:
     def summary(self) -> dict:
         c = self.config
         flow = summarize_flow(read_table(self.directory / "flow.csv"), c.silo.cylinder_radius, self.species.density,
-                              c.measurements.steady_blocks)
+                              c.measurements.steady_blocks, surface=c.protocol.outlet_mode == "remove")
         return {"flow": flow, "settling": self.state["settling"],
                 "discharged_mass": self.state["mass_out"],
                 "particles_left": self.engine.n, "simulated_time": self.engine.time, "steps": self.engine.steps,
@@ -337,8 +382,17 @@ class SiloRun:
                 "t_d": c.resolved()["t_d"], "orifice_radius": c.silo.orifice_radius,
                 "cylinder_radius": c.silo.cylinder_radius, "outlet_mode": c.protocol.outlet_mode}
 
-    def run(self) -> dict:
-        """Run the protocol from wherever this run stands to the end; returns the summary."""
+    @property
+    def at_opening(self) -> bool:
+        """Settled and stopped just before the orifice opens (see ``run(until="discharge")``)."""
+        return self.state["phase"] == "discharge" and self.state["discharge_start_step"] is None
+
+    def run(self, until: str | None = None) -> dict | None:
+        """Run the protocol from wherever this run stands to the end and return the summary; with
+        ``until="discharge"`` stop at the opening of the orifice (a settled bed for
+        :meth:`branch`; the last checkpoint is that moment) and return None."""
+        if until not in (None, "discharge"):
+            raise ValueError(f"until = {until!r}: only 'discharge' (stop at the opening) is possible")
         self.reporter.start(self)
         try:
             if self.engine is None:
@@ -347,6 +401,10 @@ class SiloRun:
                 self._checkpoint()
             while self.state["phase"] != "done":
                 phase = self.state["phase"]
+                if until == phase and self.at_opening:
+                    self._status()
+                    self._log("stopped at the opening of the orifice (a settled bed)")
+                    return None
                 if phase == "settle_monodisperse":
                     self._settle()
                     self._snapshot()
@@ -362,13 +420,41 @@ class SiloRun:
             self._status()
             flow = summary["flow"]
             if flow.get("steady"):
-                self._log(f"done: W_f = {flow['W_f']['mean']:.4g} ± {flow['W_f']['uncertainty']:.2g} kg/s, "
-                          f"W_r = {flow['W_r']['mean']:.4g} ± {flow['W_r']['uncertainty']:.2g} kg/s")
+                self._log("done: " + ", ".join(f"{k} = {flow[k]['mean']:.4g} ± {flow[k]['uncertainty']:.2g} kg/s"
+                                               for k in ("W_f", "W_r") if k in flow))
             else:
                 self._log("done: no steady flow window found")
             return summary
         finally:
             self.reporter.stop()
+
+
+DISCHARGE_KEYS = {"silo": ("orifice_radius",), "protocol": ("discharge_duration", "outlet_mode"),
+                  "output": ("snapshot_interval", "keep_checkpoints", "snapshot_contacts"),
+                  "measurements": ("surface_window", "bulk_slab_offset", "bulk_slab_thickness", "steady_blocks")}
+
+
+def _before_opening(config: Config) -> dict:
+    """The parts of a config that act before the orifice opens (all but ``DISCHARGE_KEYS``)."""
+    data = config.model_dump()
+    data.pop("preset")
+    for section, keys in DISCHARGE_KEYS.items():
+        for key in keys:
+            data[section].pop(key)
+    return data
+
+
+def _first_difference(a: dict, b: dict, prefix: str = ""):
+    """(dotted key, a's value, b's value) of the first difference between nested dicts, or None."""
+    for key in sorted(set(a) | set(b)):
+        x, y = a.get(key), b.get(key)
+        if isinstance(x, dict) and isinstance(y, dict):
+            found = _first_difference(x, y, f"{prefix}{key}.")
+            if found:
+                return found
+        elif x != y:
+            return f"{prefix}{key}", x, y
+    return None
 
 
 def snapshot_arrays(engine, contacts: bool = True) -> tuple[dict, dict]:

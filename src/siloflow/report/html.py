@@ -1,0 +1,175 @@
+"""``report.html``: one self-contained page (figures embedded as PNG data) with the tables, the
+plan, the run configuration and the versions; the figures also go to ``figures/`` as PNG and SVG
+and the tables to ``tables.json``."""
+
+from __future__ import annotations
+
+import base64
+import html
+import json
+import math
+import os
+import platform
+import time
+from importlib.metadata import PackageNotFoundError, version
+from pathlib import Path
+
+from .figures import CAPTIONS, FIGURES
+from .results import SweepResults, load_results, tables
+
+PACKAGES = ("siloflow", "numpy", "numba", "xarray", "h5py", "matplotlib", "dask", "distributed")
+
+STYLE = """
+body { font-family: system-ui, sans-serif; max-width: 1100px; margin: 2em auto; padding: 0 1em; color: #222; }
+table { border-collapse: collapse; margin: 0.5em 0 1.5em; font-size: 0.9em; }
+th, td { border: 1px solid #bbb; padding: 0.25em 0.6em; text-align: right; }
+th { background: #eee; }
+figure { margin: 1.5em 0; }
+figure img { max-width: 100%; border: 1px solid #ddd; }
+figcaption { font-size: 0.9em; color: #444; }
+pre { background: #f6f6f6; padding: 0.8em; overflow-x: auto; font-size: 0.8em; }
+.failed { color: #a00; }
+"""
+
+
+def _fmt(value, uncertainty=None, digits=4) -> str:
+    if value is None or (isinstance(value, float) and not math.isfinite(value)):
+        return "–"
+    text = f"{value:.{digits}g}"
+    if uncertainty is not None and isinstance(uncertainty, float) and math.isfinite(uncertainty):
+        text += f" ± {uncertainty:.2g}"
+    return text
+
+
+def _table(header: list[str], rows: list[list[str]]) -> str:
+    head = "".join(f"<th>{h}</th>" for h in header)
+    body = "".join("<tr>" + "".join(f"<td>{c}</td>" for c in row) + "</tr>" for row in rows)
+    return f"<table><tr>{head}</tr>{body}</table>"
+
+
+def _versions() -> dict:
+    out = {"python": platform.python_version(), "platform": platform.platform(), "cores": os.cpu_count()}
+    for name in PACKAGES:
+        try:
+            out[name] = version(name)
+        except PackageNotFoundError:
+            out[name] = "not installed"
+    return out
+
+
+def draw_figures(results: SweepResults, directory: Path) -> dict[int, Path | str]:
+    """Every figure as PNG and SVG under ``directory``; a figure that cannot be drawn (its runs
+    failed) gives the error line instead of a path."""
+    directory.mkdir(parents=True, exist_ok=True)
+    drawn = {}
+    for number, draw in FIGURES.items():
+        try:
+            fig = draw(results)
+        except Exception as error:  # a missing run or field: the report says so, the others are drawn
+            drawn[number] = f"{type(error).__name__}: {error}"
+            continue
+        for suffix in ("png", "svg"):
+            fig.savefig(directory / f"figure_{number}.{suffix}", dpi=130)
+        drawn[number] = directory / f"figure_{number}.png"
+    return drawn
+
+
+def _aperture_rows(results, t) -> str:
+    header = ["R/r_b", "R (m)", "W_f (kg/s)", "W_r (kg/s)", "φ_bulk", "W_f reinsert (kg/s)", "φ_c(0)",
+              "−v_z(0) (m/s)", "rms(v − v₀√(1−(r/R)²))/v₀"]
+    rows = [[f"{r['aperture']:g}", f"{r['R']:.4g}", _fmt(r["W_f"], r["W_f_uncertainty"]),
+             _fmt(r["W_r"], r["W_r_uncertainty"]), _fmt(r["phi_bulk"], r["phi_bulk_uncertainty"], 3),
+             _fmt(r["W_f_reinsert"], r["W_f_reinsert_uncertainty"]), _fmt(r["phi_c"], None, 3),
+             _fmt(r["v_c"], r["v_c_uncertainty"], 3), _fmt(r["velocity_residual"], None, 2)]
+            for r in t["apertures"]]
+    return _table(header, rows)
+
+
+def _fit_rows(t) -> str:
+    parts = []
+    b = t.get("beverloo")
+    if b:
+        parts.append(_table(["C", "k", "rms residual / σ", "ρ_b (kg/m³)", "d (m)", "apertures (r_b)"],
+                            [[_fmt(b["C"], b["C_uncertainty"], 3), _fmt(b["k"], b["k_uncertainty"], 3),
+                              _fmt(b["residual"], None, 2), _fmt(b["bulk_density"]), _fmt(b["particle_diameter"]),
+                              ", ".join(f"{a:g}" for a in b["apertures"])]]))
+    else:
+        parts.append("<p>Beverloo fit: fewer than two apertures with a steady flow rate.</p>")
+    s = t.get("sqrt_fit")
+    if s:
+        parts.append(_table(["a in v_z(0) = a √(gR)", "free exponent n in v_z(0) ∝ Rⁿ", "rms relative residual"],
+                            [[_fmt(s["a"], s["a_uncertainty"], 3), _fmt(s["exponent"], None, 3),
+                              _fmt(s["relative_residual"], None, 2)]]))
+    return "".join(parts)
+
+
+def _transition_rows(results, t) -> str:
+    rows = [[f"{e['aperture']:g}", f"{e['width']:g}", _fmt(e["h_c"], None, 3), _fmt(e["h_c_over_R"], None, 3)]
+            for e in t["transition"]]
+    return _table(["R/r_b", "w/r_b", "h_c (m)", "h_c/R"], rows)
+
+
+def build_report(directory: str | Path, failed: dict | None = None) -> Path:
+    """Draw the figures and write ``tables.json`` and ``report.html`` for the sweep in
+    ``directory`` (``failed``: task name → error line, listed at the top)."""
+    directory = Path(directory)
+    results = load_results(directory)
+    t = tables(results)
+    (directory / "tables.json").write_text(json.dumps(_finite(t), indent=2) + "\n")
+    drawn = draw_figures(results, directory / "figures")
+    versions = _versions()
+    parts = [f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>siloflow reproduction</title>"
+             f"<style>{STYLE}</style></head><body>",
+             "<h1>Polydisperse silo flow: reproduction of Rubio-Largo, Maza &amp; Hidalgo (2016)</h1>",
+             f"<p>Sweep in <code>{html.escape(str(directory))}</code>, report written "
+             f"{time.strftime('%Y-%m-%d %H:%M:%S')}. N = {results.manifest['particles']} particles, "
+             f"R_c = {results.cylinder_radius / results.big_radius:g} r_b, r_b = {results.big_radius:g} m, "
+             f"t_d = √(2 r_b/g) = {results.t_d:.4g} s; apertures standing for the paper's 12 r_b, 12 r_m, 12 r_s: "
+             f"{', '.join(f'{a:g}' for a in results.reference_apertures)} r_b.</p>"]
+    problems = dict(failed or {})
+    problems.update({name: "missing" for name in results.missing if name not in problems})
+    if problems:
+        items = "".join(f"<li>{html.escape(k)}: {html.escape(v)}</li>" for k, v in problems.items())
+        parts.append(f"<div class='failed'><h2>Not available</h2><ul>{items}</ul></div>")
+    parts += ["<h2>Flow rate and the orifice</h2>",
+              "<p>W_f, W_r and φ_bulk: steady window of the remove-mode discharge (block averages); "
+              "W_f reinsert: the long reinsert-mode discharge; φ_c(0), v_z(0) and the profile residual: "
+              f"fields at z = 0 with w = {results.fine_width:g} r_b.</p>", _aperture_rows(results, t),
+              "<h2>Fits</h2><p>Beverloo W = C ρ_b √g (D − k d)^{5/2} on the reinsert-mode W_f (D = 2R, d the mean "
+              "diameter, ρ_b = ρ_p φ_bulk), and v_z(0) against √R.</p>", _fit_rows(t),
+              "<h2>Transition height</h2><p>h_c: the maximum of the kinetic pressure on the axis above the orifice "
+              "(parabolic refinement between grid rows).</p>", _transition_rows(results, t), "<h2>Figures</h2>"]
+    for number, result in drawn.items():
+        caption = html.escape(f"Fig. {number}. {CAPTIONS[number]}")
+        if isinstance(result, Path):
+            data = base64.b64encode(result.read_bytes()).decode()
+            parts.append(f"<figure id='figure-{number}'><img alt='Fig. {number}' src='data:image/png;base64,{data}'>"
+                         f"<figcaption>{caption}</figcaption></figure>")
+        else:
+            parts.append(f"<figure id='figure-{number}' class='failed'><p>Fig. {number} could not be drawn: "
+                         f"{html.escape(result)}</p></figure>")
+    parts += ["<h2>Plan</h2>", f"<pre>{html.escape((directory / 'plan.toml').read_text())}</pre>",
+              "<h2>Run configuration (the settled bed)</h2>",
+              f"<pre>{html.escape(_read(directory / 'runs' / 'bed' / 'config.toml'))}</pre>",
+              "<h2>Versions</h2>", _table(["", ""], [[html.escape(k), html.escape(str(v))] for k, v in versions.items()]),
+              "</body></html>"]
+    path = directory / "report.html"
+    tmp = path.with_name("report.html.tmp")
+    tmp.write_text("\n".join(parts))
+    os.replace(tmp, path)
+    return path
+
+
+def _finite(value):
+    """``value`` with NaN and infinities as None (JSON has no NaN)."""
+    if isinstance(value, dict):
+        return {k: _finite(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_finite(v) for v in value]
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+def _read(path: Path) -> str:
+    return path.read_text() if path.exists() else "(not written)"

@@ -1,0 +1,194 @@
+"""What a reproduction of the paper runs: the silo, the orifice radii, durations and kernel widths.
+
+A plan is data (a preset, optionally changed by a TOML file or command-line options) validated
+into :class:`Plan`. Lengths of the sweep are in units of r_b, the largest particle radius.
+
+The paper's apertures R = 12 r_b, 12 r_m and 12 r_s (Fig. 7) in a silo of R_c = 64 r_b do not fit
+the small silos a CPU can run: scaled by R_c they would clog (the flow stops for D ≲ 5 d). A plan
+therefore names a ``reference_aperture`` that stands for the paper's 12 r_b; the other two follow
+as reference × r_m/r_b and reference × r_s/r_b, and the sweep holds all three.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from ..experiments import Config, ConfigError, config_from_dict, merge_config
+
+
+class PlanError(ValueError):
+    """A plan that cannot run; the message is one line naming the key and the value."""
+
+
+class Plan(BaseModel):
+    """A sweep over orifice radii from one settled bed (lengths in r_b, times in s)."""
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    preset: str | None = None
+    run_preset: str = Field("tiny", description="the run preset the silo starts from")
+    run: dict = Field(default_factory=dict, description="run config keys over run_preset (as in a run's TOML)")
+    reference_aperture: float = Field(gt=0, description="R standing for the paper's 12 r_b (r_b)")
+    apertures: list[float] = Field(min_length=1, description="orifice radii of the sweep (r_b)")
+    widths: list[float] = Field([0.5, 1.0, 2.0], min_length=1, description="coarse-graining widths w (r_b)")
+    remove_duration: float = Field(gt=0, description="discharge in remove mode, for W_f(t) and W_r(t) (s)")
+    reinsert_duration: float = Field(gt=0, description="discharge in reinsert mode, for the fields (s)")
+    snapshot_interval: float = Field(gt=0, description="snapshots of the reinsert discharge (s)")
+    grid: str = Field("rz", description="coarse-graining grid (see siloflow cg --grid)")
+    blocks: int = Field(5, ge=2, description="blocks of the time averages' uncertainties")
+
+    @field_validator("apertures", "widths")
+    @classmethod
+    def _positive(cls, values):
+        bad = [v for v in values if not v > 0]
+        if bad:
+            raise ValueError(f"{bad[0]!r} is not a positive length (in r_b)")
+        return sorted(set(values))
+
+    @model_validator(mode="after")
+    def _fits(self):
+        config = self.base_config()
+        cylinder = config.silo.cylinder_radius / config.particles.big_radius
+        too_big = [a for a in self.apertures if a >= cylinder]
+        if too_big:
+            raise ValueError(f"aperture {too_big[0]!r} r_b does not fit in the silo (R_c = {cylinder:g} r_b)")
+        return self
+
+    # ------------------------------------------------------------------ derived
+    def base_config(self) -> Config:
+        """The run config every run of the sweep starts from (the bed's)."""
+        return config_from_dict(self.run, "plan.run", self.run_preset)
+
+    @property
+    def big_radius(self) -> float:
+        return self.base_config().particles.big_radius
+
+    def reference_apertures(self) -> list[float]:
+        """The apertures of the sweep nearest to the paper's 12 r_b, 12 r_m, 12 r_s (scaled), in r_b."""
+        radius = self.base_config().species_table().radius
+        wanted = [self.reference_aperture * r / radius[0] for r in (radius[0], sorted(radius)[len(radius) // 2],
+                                                                    radius[-1])]
+        nearest = [min(self.apertures, key=lambda a: abs(a - w)) for w in wanted]
+        return list(dict.fromkeys(nearest))
+
+    def field_tasks(self) -> list[tuple[float, float]]:
+        """(aperture, width) of every coarse-graining: the finest width for every aperture (Figs.
+        2b, 4, 5, 8), the width nearest r_b for the three reference apertures (Fig. 7) and every
+        width for the one standing for 12 r_b (Figs. 3, 6, 9-12)."""
+        reference = self.reference_apertures()
+        particle = min(self.widths, key=lambda w: abs(w - 1.0))
+        tasks = [(a, self.widths[0]) for a in self.apertures]
+        tasks += [(a, particle) for a in reference]
+        tasks += [(reference[0], w) for w in self.widths]
+        return sorted(set(tasks))
+
+    def discharge_config(self, aperture: float, mode: str) -> Config:
+        """The run config of one discharge: the bed's with this orifice radius and outlet mode."""
+        base = self.base_config()
+        data = base.model_dump(exclude_none=True)
+        data["silo"]["orifice_radius"] = aperture * base.particles.big_radius
+        data["protocol"]["outlet_mode"] = mode
+        data["protocol"]["discharge_duration"] = self.remove_duration if mode == "remove" else self.reinsert_duration
+        data["output"]["snapshot_interval"] = self.snapshot_interval if mode == "reinsert" else 0.0
+        data["output"]["snapshot_contacts"] = mode == "reinsert"
+        return config_from_dict(data, "plan")
+
+    def to_toml(self) -> str:
+        import tomli_w
+        return tomli_w.dumps(self.model_dump(exclude_none=True))
+
+
+def _label(value: float) -> str:
+    return f"{value:.4g}".replace(".", "p")
+
+
+def run_name(aperture: float, mode: str) -> str:
+    """Directory name of one discharge run, e.g. ``R4p5rb-reinsert``."""
+    return f"R{_label(aperture)}rb-{mode}"
+
+
+def fields_name(aperture: float, width: float) -> str:
+    """File name of the fields of one run and width, e.g. ``R4p5rb-w0p5rb.nc``."""
+    return f"R{_label(aperture)}rb-w{_label(width)}rb.nc"
+
+
+# ------------------------------------------------------------------ presets
+R_M_OVER_R_B = 25 / 32  # r_m / r_b of the paper's species table (the middle of 7 from 1 to 9/16)
+R_S_OVER_R_B = 9 / 16
+
+
+def _triplet(reference: float) -> list[float]:
+    return [round(reference * f, 4) for f in (1.0, R_M_OVER_R_B, R_S_OVER_R_B)]
+
+
+PLANS: dict[str, dict] = {
+    # 3,000 particles in R_c = 12 r_b (the run preset tiny with a wider silo); 12 r_x scaled by
+    # 7/12, so that the smallest aperture, 7 × 9/16 = 3.94 r_b, still flows (3.4 r_b clogs).
+    "tiny": {
+        "run_preset": "tiny",
+        "run": {"particles": {"count": 3000}, "silo": {"cylinder_radius": 12 / 64}},
+        "reference_aperture": 7.0, "apertures": sorted(_triplet(7.0) + [4.5, 6.25]),
+        "widths": [0.5, 1.0, 2.0],
+        "remove_duration": 0.6, "reinsert_duration": 1.2, "snapshot_interval": 0.04,
+    },
+    # 30,000 particles in R_c = 20 r_b; 12 r_x scaled by 3/4; hours on a CPU.
+    "small": {
+        "run_preset": "small",
+        "reference_aperture": 9.0, "apertures": sorted(_triplet(9.0) + [6.0, 8.0]),
+        "widths": [0.5, 1.0, 2.0],
+        "remove_duration": 1.5, "reinsert_duration": 3.0, "snapshot_interval": 0.02,
+    },
+    # the paper's silo: 393,216 particles, R_c = 64 r_b, Y = 120 GPa (a GPU, or days on a CPU).
+    "paper": {
+        "run_preset": "paper",
+        "reference_aperture": 12.0, "apertures": sorted(_triplet(12.0) + [8.0, 10.0, 14.0]),
+        "widths": [0.5, 1.0, 2.0, 3.0],
+        "remove_duration": 5.0, "reinsert_duration": 5.0, "snapshot_interval": 0.02,
+    },
+}
+
+
+def _one_line(error: ValidationError, source: str) -> str:
+    e = error.errors()[0]
+    msg = e["msg"].removeprefix("Value error, ")
+    key = ".".join(str(x) for x in e["loc"])
+    if not key:
+        return f"{source}: {msg}"
+    if e["type"] == "extra_forbidden":
+        return f"{source}: unknown key {key} (= {e['input']!r})"
+    if e["type"] == "missing":
+        return f"{source}: {key} is missing (or name a preset: {', '.join(PLANS)})"
+    return f"{source}: {key} = {e['input']!r}: {msg}"
+
+
+def make_plan(preset: str | None = None, path: str | Path | None = None, **changes) -> Plan:
+    """A plan from a preset, a TOML file (which may name its preset) and keyword changes
+    (``apertures``, ``widths``, ...; None values are ignored), in that order."""
+    data: dict = {}
+    source = "plan"
+    if path is not None:
+        source = str(path)
+        try:
+            data = tomllib.loads(Path(path).read_text())
+        except FileNotFoundError:
+            raise PlanError(f"plan file {source!r} does not exist") from None
+        except tomllib.TOMLDecodeError as error:
+            raise PlanError(f"{source}: not valid TOML ({error})") from None
+    name = preset or data.get("preset") or ("tiny" if path is None else None)
+    if name is not None:
+        if name not in PLANS:
+            raise PlanError(f"--preset {name!r} is not one of {', '.join(PLANS)}")
+        base = {**PLANS[name], "preset": name}
+        data = {**base, **data, "run": merge_config(base.get("run", {}), data.get("run", {}))}
+    changes = {k: v for k, v in changes.items() if v is not None}
+    if "run" in changes:
+        data["run"] = merge_config(data.get("run", {}), changes.pop("run"))
+    data.update(changes)
+    try:
+        return Plan.model_validate(data)
+    except ValidationError as error:
+        raise PlanError(_one_line(error, source)) from None
+    except ConfigError as error:
+        raise PlanError(str(error)) from None

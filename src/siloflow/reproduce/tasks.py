@@ -1,0 +1,88 @@
+"""The tasks of a reproduction, each a plain function that a Dask worker (or the caller) runs.
+
+Every task is idempotent: it looks at what its directory or file already holds, skips finished
+work, resumes an interrupted run from its newest checkpoint and starts only what is missing. A
+directory holding a run of a different configuration is refused rather than overwritten.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import time
+from pathlib import Path
+
+import numba
+
+from ..cg import coarse_grain_source, open_run, write_fields
+from ..experiments import Config, RunError, SiloRun, load_config
+from ..experiments.checkpoint import checkpoints
+from ..experiments.silo import RUN_FILES
+from .plan import Plan
+
+
+def _check_same(directory: Path, config: Config) -> None:
+    existing = load_config(directory / "config.toml")
+    if existing.model_dump(exclude={"preset"}) != config.model_dump(exclude={"preset"}):
+        raise RunError(f"{directory} holds a run of another configuration; use a new --out")
+
+
+def settle_bed(plan: Plan, directory: str | Path, threads: int | None = None) -> dict:
+    """Gas, settling, size reduction and settling again (SPEC §5.1–4), stopped at the opening."""
+    directory = Path(directory)
+    start = time.perf_counter()
+    config = plan.base_config()
+    if (directory / "config.toml").exists():
+        _check_same(directory, config)
+        run = SiloRun.resume(directory, threads=threads)
+        if run.at_opening:
+            return {"task": "bed", "skipped": True}
+    else:
+        run = SiloRun.create(config, directory, threads=threads)
+    run.run(until="discharge")
+    return {"task": "bed", "skipped": False, "task_time": time.perf_counter() - start}
+
+
+def discharge(plan: Plan, bed: str | Path, directory: str | Path, aperture: float, mode: str,
+              threads: int | None = None, _after=None) -> dict:
+    """One discharge from the settled bed with orifice radius ``aperture`` (r_b) in ``mode``
+    ("remove" or "reinsert"); returns its summary. ``_after`` only orders the task after the bed's."""
+    directory = Path(directory)
+    start = time.perf_counter()
+    config = plan.discharge_config(aperture, mode)
+    if (directory / "summary.json").exists():
+        _check_same(directory, config)
+        return {"task": directory.name, "skipped": True, **json.loads((directory / "summary.json").read_text())}
+    if checkpoints(directory / "checkpoints"):
+        _check_same(directory, config)
+        run = SiloRun.resume(directory, threads=threads)
+    else:
+        for name in RUN_FILES:  # a branch interrupted before its first checkpoint: start it again
+            (directory / name).unlink(missing_ok=True)
+        shutil.rmtree(directory / "checkpoints", ignore_errors=True)
+        run = SiloRun.branch(bed, config, directory, threads=threads)
+    summary = run.run()
+    return {**summary, "task": directory.name, "skipped": False, "task_time": time.perf_counter() - start}
+
+
+def coarse_grain(run_directory: str | Path, path: str | Path, width: float, grid: str = "rz", blocks: int = 5,
+                 threads: int | None = None, _after=None) -> dict:
+    """Time-averaged fields of a discharge's steady window (the whole discharge after its first
+    quarter when no steady window was found) with kernel width ``width`` (m), to ``path``."""
+    path = Path(path)
+    if path.exists():
+        return {"task": path.name, "skipped": True}
+    start = time.perf_counter()
+    if threads:
+        numba.set_num_threads(threads)
+    run_directory = Path(run_directory)
+    summary = json.loads((run_directory / "summary.json").read_text())
+    t_min = None if summary["flow"].get("steady") else 0.25 * load_config(
+        run_directory / "config.toml").protocol.discharge_duration
+    source = open_run(run_directory, t_min=t_min)
+    dataset = coarse_grain_source(source, width, grid, blocks=blocks)
+    dataset.attrs["steady_window"] = int(bool(summary["flow"].get("steady")))
+    path.parent.mkdir(parents=True, exist_ok=True)
+    write_fields(dataset, path)
+    return {"task": path.name, "skipped": False, "task_time": time.perf_counter() - start,
+            "snapshots": len(source.times)}
