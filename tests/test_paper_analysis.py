@@ -45,6 +45,8 @@ def test_transition_height_is_the_vertex_of_the_maximum():
     below = np.exp(-((z + 0.02) / 0.05) ** 2)  # a maximum below the orifice does not count
     assert transition_height(z, below) == pytest.approx(z[z >= 0][0], abs=0.02)
     assert math.isnan(transition_height(z, np.full(z.size, np.nan)))
+    rising = np.exp(z)  # the largest value at the end of the window: no refinement beyond it
+    assert transition_height(z, rising, z_max=0.2) == pytest.approx(z[z <= 0.2][-1])
 
 
 def test_profile_residual_and_the_field_read_offs():

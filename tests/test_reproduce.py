@@ -185,25 +185,29 @@ def test_figures_draw_the_fields_they_name(sweep):
     for a in results.apertures:
         ds_a = xr.open_dataset(sweep["out"] / "fields" / fields_name(a, fine))
         z = ds_a["z"].values
+        bulk = (z >= 0) & (z <= results.bulk_top(a))  # up to 8 r_b under the top of the dense bed
+        assert bulk.sum() >= 5
         p = ds_a["kinetic_pressure"].isel(r=0).values
-        np.testing.assert_allclose(lines8[f"R = {a:g} r_b"].get_xdata(), z[z >= 0] / (a * R_B))
-        np.testing.assert_allclose(lines8[f"R = {a:g} r_b"].get_ydata(), p[z >= 0])
+        np.testing.assert_allclose(lines8[f"R = {a:g} r_b"].get_xdata(), z[bulk] / (a * R_B))
+        np.testing.assert_allclose(lines8[f"R = {a:g} r_b"].get_ydata(), p[bulk])
     # Fig. 9: one line per width for the reference aperture
     lines9 = _lines(FIGURES[9](results))
     for w in results.widths:
         ds_w = xr.open_dataset(sweep["out"] / "fields" / fields_name(main, w))
         z = ds_w["z"].values
-        np.testing.assert_allclose(lines9[f"w = {w:g} r_b"].get_ydata(), ds_w["kinetic_pressure"].values[0][z >= 0])
+        bulk = (z >= 0) & (z <= results.bulk_top(main))
+        np.testing.assert_allclose(lines9[f"w = {w:g} r_b"].get_ydata(), ds_w["kinetic_pressure"].values[0][bulk])
     # Figs. 10-12: one line per species, on the axis
     z = ds_fine["z"].values
+    bulk = (z >= 0) & (z <= results.bulk_top(main))
     for number, name in ((10, "cumulative_kinetic_pressure"), (11, "partial_kinetic_pressure"),
                          (12, "partial_kinetic_pressure_per_solid_fraction")):
         ax = FIGURES[number](results).axes[0]
         drawn = [ln for ln in ax.get_lines()]
         assert len(drawn) == 7
         for j, line in enumerate(drawn):
-            np.testing.assert_allclose(line.get_ydata(), ds_fine[name].values[j, 0][z >= 0])
-            np.testing.assert_allclose(line.get_xdata(), z[z >= 0] / d)
+            np.testing.assert_allclose(line.get_ydata(), ds_fine[name].values[j, 0][bulk])
+            np.testing.assert_allclose(line.get_xdata(), z[bulk] / d)
     # the cumulative pressure of all species (r ≥ r_s) is the kinetic pressure
     np.testing.assert_allclose(ds_fine["cumulative_kinetic_pressure"].values[-1], ds_fine["kinetic_pressure"].values,
                                rtol=1e-9, atol=1e-12)
@@ -227,7 +231,8 @@ def test_tables_hold_the_summaries_and_the_orifice_values(sweep):
         ds = xr.open_dataset(out / "fields" / fields_name(entry["aperture"], entry["width"]))
         p = axis_profile(ds["kinetic_pressure"])
         z = p["z"].values
-        best = z[z >= 0][np.argmax(p.values[z >= 0])]
+        bulk = (z >= 0) & (z <= results.bulk_top(entry["aperture"]))
+        best = z[bulk][np.argmax(p.values[bulk])]
         assert abs(entry["h_c"] - best) <= z[1] - z[0]
         assert entry["h_c_over_R"] == pytest.approx(entry["h_c"] / (entry["aperture"] * R_B))
 

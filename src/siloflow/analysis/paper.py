@@ -23,18 +23,18 @@ def axis_profile(field):
     return field.isel(r=0)
 
 
-def transition_height(z, pressure, z_min: float = 0.0) -> float:
-    """h_c: the height of the maximum of ``pressure``(z) above ``z_min`` (paper Fig. 8), refined
-    by the parabola through the largest sample and its two neighbours."""
+def transition_height(z, pressure, z_min: float = 0.0, z_max: float = math.inf) -> float:
+    """h_c: the height of the maximum of ``pressure``(z) for z_min ≤ z ≤ z_max (paper Fig. 8),
+    refined by the parabola through the largest sample and its two neighbours."""
     z, p = np.asarray(z, float), np.asarray(pressure, float)
-    above = np.flatnonzero((z >= z_min) & np.isfinite(p))
+    above = np.flatnonzero((z >= z_min) & (z <= z_max) & np.isfinite(p))
     if above.size == 0:
         return math.nan
     k = above[np.argmax(p[above])]
     if 0 < k < z.size - 1 and z[k - 1] >= z_min:
         p0, p1, p2 = p[k - 1], p[k], p[k + 1]
         curvature = p0 - 2 * p1 + p2
-        if curvature < 0:
+        if curvature < 0 and p1 >= max(p0, p2):  # a maximum of the samples, not the end of the window
             shift = 0.5 * (p0 - p2) / curvature  # vertex offset in grid steps (uniform z)
             return float(z[k] + shift * (z[k + 1] - z[k]))
     return float(z[k])

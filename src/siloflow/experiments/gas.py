@@ -39,27 +39,40 @@ def granular_gas(count: int, radius: float, cylinder_radius: float, solid_fracti
 
 
 def drop_on_pile(positions: np.ndarray, radii: np.ndarray, new_radii: np.ndarray, cylinder_radius: float,
-                 rng: np.random.Generator, z_min: float = 0.0) -> np.ndarray:
+                 rng: np.random.Generator, z_min: float = 0.0, falling: np.ndarray | None = None,
+                 tries: int = 20) -> np.ndarray:
     """Positions for new spheres placed one by one at random (x, y) in the cylinder, each as low
     as it can be without touching a sphere already there (resting on the pile, SPEC §4 reinsert).
 
-    For a new sphere of radius r at (x, y): z = max over spheres j with horizontal distance
+    For a new sphere of radius r at (x, y): z = max over pile spheres j with horizontal distance
     d_j < r + r_j of z_j + √((r + r_j)² − d_j²), and at least z_min + r; then 1e-3 r higher.
+    ``falling`` marks spheres that are not part of the pile (in flight): a new sphere does not
+    rest on them, and a position that would touch one is drawn again (up to ``tries`` times, then
+    it rests on them too). Resting on spheres in flight would stack each drop on the previous
+    ones and grow a rain of particles above the bed.
     """
     pos = np.asarray(positions, dtype=float)
     rad = np.asarray(radii, dtype=float)
+    flying = np.zeros(len(pos), bool) if falling is None else np.asarray(falling, bool)
     out = np.empty((len(new_radii), 3))
     for k, r in enumerate(np.asarray(new_radii, dtype=float)):
         reach = cylinder_radius - r
-        rho = reach * math.sqrt(rng.uniform())
-        angle = rng.uniform(0, 2 * math.pi)
-        x, y = rho * math.cos(angle), rho * math.sin(angle)
-        d2 = (pos[:, 0] - x) ** 2 + (pos[:, 1] - y) ** 2
-        touch = d2 < (rad + r) ** 2
-        z = z_min + r
-        if np.any(touch):
-            z = max(z, float(np.max(pos[touch, 2] + np.sqrt((rad[touch] + r) ** 2 - d2[touch]))))
-        out[k] = x, y, z + 1e-3 * r
+        for attempt in range(tries + 1):
+            rho = reach * math.sqrt(rng.uniform())
+            angle = rng.uniform(0, 2 * math.pi)
+            x, y = rho * math.cos(angle), rho * math.sin(angle)
+            d2 = (pos[:, 0] - x) ** 2 + (pos[:, 1] - y) ** 2
+            touch = d2 < (rad + r) ** 2
+            support = touch if attempt == tries else touch & ~flying
+            z = z_min + r
+            if np.any(support):
+                z = max(z, float(np.max(pos[support, 2] + np.sqrt((rad[support] + r) ** 2 - d2[support]))))
+            z += 1e-3 * r
+            hit = touch & flying
+            if attempt == tries or not np.any((pos[hit, 2] - z) ** 2 + d2[hit] < (rad[hit] + r) ** 2):
+                break
+        out[k] = x, y, z
         pos = np.vstack([pos, out[k]])
         rad = np.append(rad, r)
+        flying = np.append(flying, False)
     return out

@@ -179,11 +179,10 @@ class SiloRun:
         if mismatch:
             raise RunError(f"bed {bed} was settled with {mismatch[0]} = {mismatch[1]!r}, the run asks for "
                            f"{mismatch[2]!r}")
-        found = checkpoints(bed / "checkpoints")
-        if not found:
+        if not checkpoints(bed / "checkpoints"):
             raise RunError(f"bed {bed} has no checkpoint: it has not settled yet")
         path, engine_state, state, _ = latest_checkpoint(bed / "checkpoints")
-        if state["phase"] != "discharge" or state["row"] != 0:
+        if not _at_opening(state):
             raise RunError(f"bed {bed} is not stopped at the opening of the orifice (phase {state['phase']}, "
                            f"row {state['row']})")
         existing = [name for name in (*RUN_FILES, "checkpoints") if (directory / name).exists()]
@@ -312,8 +311,11 @@ class SiloRun:
         self.state["reinserted_mass"] += float(engine.masses[leaving].sum())
         self.state["reinserted_count"] += int(leaving.sum())
         positions = engine.positions
+        # in flight: faster than a free fall over one largest diameter (the pile's surface is slower)
+        speed = np.linalg.norm(engine.velocities[~leaving], axis=1)
+        falling = speed > math.sqrt(4 * self.config.numerics.gravity * self.config.gas_radius)
         new = drop_on_pile(positions[~leaving], radii[~leaving], radii[leaving], self.config.silo.cylinder_radius,
-                           self.rng)
+                           self.rng, falling=falling)
         engine.relocate(engine.ids[leaving], new)
 
     def _measure(self) -> dict:
@@ -385,7 +387,7 @@ class SiloRun:
     @property
     def at_opening(self) -> bool:
         """Settled and stopped just before the orifice opens (see ``run(until="discharge")``)."""
-        return self.state["phase"] == "discharge" and self.state["discharge_start_step"] is None
+        return _at_opening(self.state)
 
     def run(self, until: str | None = None) -> dict | None:
         """Run the protocol from wherever this run stands to the end and return the summary; with
@@ -432,6 +434,10 @@ class SiloRun:
 DISCHARGE_KEYS = {"silo": ("orifice_radius",), "protocol": ("discharge_duration", "outlet_mode"),
                   "output": ("snapshot_interval", "keep_checkpoints", "snapshot_contacts"),
                   "measurements": ("surface_window", "bulk_slab_offset", "bulk_slab_thickness", "steady_blocks")}
+
+
+def _at_opening(state: dict) -> bool:
+    return state["phase"] == "discharge" and state["discharge_start_step"] is None
 
 
 def _before_opening(config: Config) -> dict:

@@ -44,8 +44,10 @@ def _inset(ax, bounds=(0.55, 0.5, 0.42, 0.45)):
     return inset
 
 
-def _above_orifice(profile):
-    return profile.where(profile["z"] >= 0, drop=True)
+def _bulk(results, aperture, profile):
+    """An axis profile from the orifice up to the top of the bulk (:meth:`SweepResults.bulk_top`)."""
+    z = profile["z"]
+    return profile.where((z >= 0) & (z <= results.bulk_top(aperture)), drop=True)
 
 
 def binned_flow(flow: dict, bin_time: float = 0.05) -> tuple[np.ndarray, np.ndarray]:
@@ -83,17 +85,22 @@ def figure_2(results: SweepResults) -> Figure:
     return fig
 
 
-def _map(fig, ax, results, ds, field, aperture, label, colour_label):
-    """A colour map of ``field`` over r/R, z/R up to a little above the bed (zero outside)."""
+def _map(fig, ax, results, ds, field, aperture, label, colour_label, bulk_scale=False):
+    """A colour map of ``field`` over r/R, z/R up to a little above the bed; with ``bulk_scale``
+    the colour scale ends at the largest value below :meth:`SweepResults.bulk_top` (dashed)."""
     R = results.radius(aperture)
     filled = (ds["solid_fraction"] > 0.05).any("r")
     top = float(ds["z"][filled].max()) + 2 * results.big_radius if bool(filled.any()) else float(ds["z"].max())
     data = field.where(field["z"] <= top, drop=True)
-    mesh = ax.pcolormesh(data["r"] / R, data["z"] / R, data.values.T, shading="nearest", cmap=CMAP)
+    vmax, extend = None, "neither"
+    if bulk_scale and math.isfinite(results.bulk_top(aperture)):
+        vmax, extend = float(data.where(data["z"] <= results.bulk_top(aperture)).max()), "max"
+        ax.axhline(results.bulk_top(aperture) / R, color="w", ls="--", lw=0.8)
+    mesh = ax.pcolormesh(data["r"] / R, data["z"] / R, data.values.T, shading="nearest", cmap=CMAP, vmax=vmax)
     mesh.set_label(label)
     ax.plot([1, float(data["r"][-1]) / R], [0, 0], color="k", lw=3)  # the plate outside the orifice
     ax.set(xlabel=r"$r/R$", ylabel=r"$z/R$", aspect="equal")
-    fig.colorbar(mesh, ax=ax, label=colour_label, shrink=0.9)
+    fig.colorbar(mesh, ax=ax, label=colour_label, shrink=0.9, extend=extend)
     return mesh
 
 
@@ -178,7 +185,7 @@ def figure_7(results: SweepResults) -> Figure:
     for k, (ax, a) in enumerate(zip(axes, apertures)):
         ds = results.fields_of(a, w)
         _map(fig, ax, results, ds, ds["kinetic_pressure"], a, f"kinetic_pressure {_label(a)}",
-             r"kinetic pressure $p^k$ (Pa)")
+             r"kinetic pressure $p^k$ (Pa)", bulk_scale=True)
         ax.set_title(f"({'abc'[k]}) {_label(a)} (for the paper's {names[k]}), {_width_label(w)}", fontsize=9)
     return fig
 
@@ -199,14 +206,14 @@ def figure_8(results: SweepResults) -> Figure:
     inset = _inset(ax)
     for colour, a in zip(_colours(len(apertures)), apertures):
         R = results.radius(a)
-        p = _above_orifice(axis_profile(results.fields_of(a, w)["kinetic_pressure"]))
+        p = _bulk(results, a, axis_profile(results.fields_of(a, w)["kinetic_pressure"]))
         _axis_plot(ax, inset, p["z"].values / R, p.values, colour, _label(a))
         h = heights.get((a, w))
         if h is not None and math.isfinite(h):
             ax.axvline(h / R, color=colour, ls=":", lw=1)
     ax.set(xlabel=r"$z/R$", ylabel=r"kinetic pressure $p^k(r=0)$ (Pa)",
            title=f"kinetic pressure on the axis, {_width_label(w)} (dotted: $h_c/R$)")
-    ax.legend(fontsize=8, loc="upper left")
+    ax.legend(fontsize=8, loc="center right")
     inset.set_xlabel(r"$z/R$", fontsize=7)
     return fig
 
@@ -221,14 +228,14 @@ def figure_9(results: SweepResults) -> Figure:
     inset = _inset(ax)
     d = 2 * results.big_radius
     for colour, w in zip(_colours(len(widths), "plasma"), widths):
-        p = _above_orifice(axis_profile(results.fields_of(a, w)["kinetic_pressure"]))
+        p = _bulk(results, a, axis_profile(results.fields_of(a, w)["kinetic_pressure"]))
         _axis_plot(ax, inset, p["z"].values / d, p.values, colour, _width_label(w))
         h = heights.get((a, w))
         if h is not None and math.isfinite(h):
             ax.axvline(h / d, color=colour, ls=":", lw=1)
     ax.set(xlabel=r"$z/2r_b$", ylabel=r"kinetic pressure $p^k(r=0)$ (Pa)",
            title=f"kinetic pressure on the axis, {_label(a)}, several w (dotted: $h_c$)")
-    ax.legend(fontsize=8, loc="upper left")
+    ax.legend(fontsize=8, loc="center right")
     inset.set_xlabel(r"$z/2r_b$", fontsize=7)
     return fig
 
@@ -242,7 +249,7 @@ def _species_figure(results, name, ylabel, title, labels, log_panel) -> Figure:
     inset = None if log_panel else _inset(axes[0])
     colours = _colours(len(labels), "turbo")
     for j, label in enumerate(labels):
-        p = _above_orifice(axis_profile(ds[name].isel(species=j)))
+        p = _bulk(results, a, axis_profile(ds[name].isel(species=j)))
         x, y = p["z"].values / d, p.values
         axes[0].plot(x, y, "-", color=colours[j], label=label)
         target = axes[1] if log_panel else inset
@@ -291,8 +298,11 @@ CAPTIONS = {
     5: "Downward velocity across the orifice (a), collapsed against r/R with √(1 − (r/R)²) (b), and its centre value "
        "against √R with the fit v_z(0) = a √(gR) (c).",
     6: "Contact pressure p^c = −tr σ^c/3.",
-    7: "Kinetic pressure p^k = −tr σ^k/3 for the apertures standing for the paper's R = 12 r_b, 12 r_m and 12 r_s.",
-    8: "Kinetic pressure on the axis against z/R for each aperture; the inset is semi-log; dotted lines mark h_c/R.",
+    7: "Kinetic pressure p^k = −tr σ^k/3 for the apertures standing for the paper's R = 12 r_b, 12 r_m and 12 r_s; "
+       "the colour scale ends at the largest value below the dashed line, 8 r_b under the top of the dense bed "
+       "on the axis, where reinserted particles land and the surface avalanches into the crater.",
+    8: "Kinetic pressure on the axis against z/R for each aperture; the inset is semi-log; dotted lines mark h_c/R. "
+       "Axis profiles (Figs. 8-12) stop 8 r_b under the top of the dense bed on the axis.",
     9: "Kinetic pressure on the axis for several kernel widths w; dotted lines mark h_c.",
     10: "Cumulative kinetic pressure on the axis: the partial kinetic pressures of all species with r ≥ r'.",
     11: "Partial kinetic pressure of each species on the axis, linear (a) and semi-log (b).",

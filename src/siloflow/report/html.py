@@ -109,6 +109,12 @@ def _transition_rows(results, t) -> str:
     return _table(["R/r_b", "w/r_b", "h_c (m)", "h_c/R"], rows)
 
 
+def _species_rows(results, t) -> str:
+    rows = [[f"{e['radius'] / results.big_radius:.3f}", _fmt(e["phi_j"], None, 3), _fmt(e["p_j"], None, 3),
+             _fmt(e["p_j_over_phi_j"], None, 3), _fmt(e["relative_to_largest"], None, 3)] for e in t["species"]]
+    return _table(["r_j/r_b", "φ_j", "p_j (Pa)", "p_j/φ_j (Pa)", "relative to the largest"], rows)
+
+
 def build_report(directory: str | Path, failed: dict | None = None) -> Path:
     """Draw the figures and write ``tables.json`` and ``report.html`` for the sweep in
     ``directory`` (``failed``: task name → error line, listed at the top)."""
@@ -138,7 +144,10 @@ def build_report(directory: str | Path, failed: dict | None = None) -> Path:
               "<h2>Fits</h2><p>Beverloo W = C ρ_b √g (D − k d)^{5/2} on the reinsert-mode W_f (D = 2R, d the mean "
               "diameter, ρ_b = ρ_p φ_bulk), and v_z(0) against √R.</p>", _fit_rows(t),
               "<h2>Transition height</h2><p>h_c: the maximum of the kinetic pressure on the axis above the orifice "
-              "(parabolic refinement between grid rows).</p>", _transition_rows(results, t), "<h2>Figures</h2>"]
+              "(parabolic refinement between grid rows), up to 8 r_b below the top of the dense bed on the axis.</p>",
+              _transition_rows(results, t),
+              f"<h2>Species on the axis</h2><p>Means over 0 ≤ z ≤ 2R on the axis, R = {results.main_aperture:g} r_b, "
+              f"w = {results.fine_width:g} r_b (Figs. 11, 12).</p>", _species_rows(results, t), "<h2>Figures</h2>"]
     for number, result in drawn.items():
         caption = html.escape(f"Fig. {number}. {CAPTIONS[number]}")
         if isinstance(result, Path):

@@ -20,6 +20,9 @@ from ..analysis.paper import (axis_profile, beverloo_fit, orifice_profile, profi
                               transition_height)
 
 
+SURFACE_LAYER = 8.0  # r_b: the layer under the top of the dense bed left out of the axis profiles
+
+
 @dataclass
 class SweepResults:
     """What the figures and tables are made from (SI units; apertures and widths in r_b)."""
@@ -61,6 +64,21 @@ class SweepResults:
 
     def radius(self, aperture: float) -> float:
         return aperture * self.big_radius
+
+    def bulk_top(self, aperture: float) -> float:
+        """The top of the region the axis profiles and h_c use (m): ``SURFACE_LAYER`` below the
+        highest point of the axis where the solid fraction (finest width) is at least 3/4 of its
+        largest value, i.e. below the top of the dense bed (halfway up a bed less than
+        2 ``SURFACE_LAYER`` tall). Above it reinserted particles land
+        and the surface avalanches into the crater, which raises the kinetic pressure there for
+        reasons that have nothing to do with the orifice."""
+        ds = self.fields_of(aperture, self.fine_width)
+        if ds is None:
+            return math.inf
+        axis = ds["solid_fraction"].isel(r=0)
+        dense = axis["z"].values[axis.values >= 0.75 * float(axis.max())]
+        top = float(dense.max())
+        return max(top - SURFACE_LAYER * self.big_radius, 0.5 * top)  # half the bed when it is shallow
 
     def fields_of(self, aperture: float, width: float) -> xr.Dataset | None:
         return self.fields.get((aperture, width))
@@ -118,11 +136,12 @@ def orifice_values(results: SweepResults, aperture: float) -> dict:
 
 
 def transition_heights(results: SweepResults) -> dict:
-    """h_c (m) of the kinetic pressure on the axis, per (aperture, width)."""
+    """h_c (m) of the kinetic pressure on the axis, per (aperture, width), searched from the
+    orifice up to :meth:`SweepResults.bulk_top`."""
     out = {}
     for (aperture, width), ds in sorted(results.fields.items()):
         p = axis_profile(ds["kinetic_pressure"])
-        out[(aperture, width)] = transition_height(p["z"], p)
+        out[(aperture, width)] = transition_height(p["z"], p, 0.0, results.bulk_top(aperture))
     return out
 
 
@@ -153,4 +172,22 @@ def tables(results: SweepResults) -> dict:
                                    [r["v_c_uncertainty"] for r in velocity], results.gravity)
     out["transition"] = [{"aperture": a, "width": w, "h_c": h, "h_c_over_R": h / results.radius(a)}
                          for (a, w), h in transition_heights(results).items()]
+    out["species"] = species_shares(results)
     return out
+
+
+def species_shares(results: SweepResults) -> list[dict]:
+    """Per species, on the axis between the orifice and 2R (reference aperture, finest width):
+    the mean partial solid fraction φ_j, partial kinetic pressure p_j and p_j/φ_j, and p_j/φ_j
+    relative to that of the largest species (paper Fig. 12: > 1 for the small ones)."""
+    a = results.main_aperture
+    ds = results.fields_of(a, results.fine_width)
+    if ds is None:
+        return []
+    near = ds.isel(r=0).where((ds["z"] >= 0) & (ds["z"] <= 2 * results.radius(a)), drop=True)
+    phi = near["partial_solid_fraction"].mean("z").values
+    pressure = near["partial_kinetic_pressure"].mean("z").values
+    per_phi = near["partial_kinetic_pressure_per_solid_fraction"].mean("z").values
+    return [{"species": j, "radius": float(r), "phi_j": float(phi[j]), "p_j": float(pressure[j]),
+             "p_j_over_phi_j": float(per_phi[j]), "relative_to_largest": float(per_phi[j] / per_phi[0])}
+            for j, r in enumerate(results.species_radius)]
