@@ -301,6 +301,29 @@ def test_plans_and_their_errors(tmp_path):
         make_plan(path=bad)
 
 
+def test_a_failed_run_is_reported_and_the_others_go_on(sweep, tmp_path, capsys):
+    from siloflow.cli import main
+
+    out = tmp_path / "copy"
+    shutil.copytree(sweep["out"], out)
+    plan = sweep["plan"]
+    broken = out / "runs" / run_name(plan.apertures[0], "reinsert")
+    shutil.rmtree(broken)
+    broken.mkdir()
+    (broken / "config.toml").write_text("preset = \"tiny\"\n")  # someone else's run
+    (out / "fields" / fields_name(plan.apertures[0], plan.widths[0])).unlink()
+    assert main(["reproduce", "--plan", str(sweep["plan_path"]), "--out", str(out), "--workers", "2"]) == 1
+    captured = capsys.readouterr()
+    assert f"{run_name(plan.apertures[0], 'reinsert')}: FAILED (RunError: " in captured.out
+    assert "holds a run of another configuration" in captured.out
+    assert f"{run_name(plan.apertures[-1], 'reinsert')}: already done" in captured.out
+    assert "task(s) failed" in captured.err and "run the same command again" in captured.err
+    assert (broken / "config.toml").read_text() == "preset = \"tiny\"\n"  # left as it was
+    page = (out / "report.html").read_text()
+    assert "Not available" in page and f"{fields_name(plan.apertures[0], plan.widths[0])}: not run: " in page
+    assert page.count("<img ") == len(FIGURES)  # drawn from what is there
+
+
 def test_cli_refuses_bad_input_and_another_plan_in_the_same_directory(sweep, tmp_path, capsys):
     from siloflow.cli import main
 

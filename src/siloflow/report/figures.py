@@ -196,48 +196,40 @@ def _axis_plot(ax, inset, x, y, colour, label, style="-"):
     inset.plot(x[positive], y[positive], style, color=colour, label=label)
 
 
-def figure_8(results: SweepResults) -> Figure:
-    """Kinetic pressure on the axis against z/R for every aperture (semi-log inset); h_c marked."""
-    w = results.fine_width
-    apertures = [a for a in results.apertures if results.fields_of(a, w) is not None]
+def _kinetic_axis_figure(results, curves, xlabel, title, cmap) -> Figure:
+    """Kinetic pressure on the axis for ``curves`` = [(aperture, width, label, length)] against
+    z/length, a semi-log inset, h_c dotted."""
     heights = transition_heights(results)
     fig = Figure(figsize=(7, 5), layout="constrained")
     ax = fig.subplots()
     inset = _inset(ax)
-    for colour, a in zip(_colours(len(apertures)), apertures):
-        R = results.radius(a)
+    for colour, (a, w, label, length) in zip(_colours(len(curves), cmap), curves):
         p = _bulk(results, a, axis_profile(results.fields_of(a, w)["kinetic_pressure"]))
-        _axis_plot(ax, inset, p["z"].values / R, p.values, colour, _label(a))
+        _axis_plot(ax, inset, p["z"].values / length, p.values, colour, label)
         h = heights.get((a, w))
         if h is not None and math.isfinite(h):
-            ax.axvline(h / R, color=colour, ls=":", lw=1)
-    ax.set(xlabel=r"$z/R$", ylabel=r"kinetic pressure $p^k(r=0)$ (Pa)",
-           title=f"kinetic pressure on the axis, {_width_label(w)} (dotted: $h_c/R$)")
+            ax.axvline(h / length, color=colour, ls=":", lw=1)
+    ax.set(xlabel=xlabel, ylabel=r"kinetic pressure $p^k(r=0)$ (Pa)", title=title)
     ax.legend(fontsize=8, loc="center right")
-    inset.set_xlabel(r"$z/R$", fontsize=7)
+    inset.set_xlabel(xlabel, fontsize=7)
     return fig
+
+
+def figure_8(results: SweepResults) -> Figure:
+    """Kinetic pressure on the axis against z/R for every aperture (semi-log inset); h_c marked."""
+    w = results.fine_width
+    curves = [(a, w, _label(a), results.radius(a)) for a in results.apertures if results.fields_of(a, w) is not None]
+    return _kinetic_axis_figure(results, curves, r"$z/R$",
+                                f"kinetic pressure on the axis, {_width_label(w)} (dotted: $h_c/R$)", "viridis")
 
 
 def figure_9(results: SweepResults) -> Figure:
     """Kinetic pressure on the axis against z/2r_b for every width (reference aperture), semi-log inset."""
     a = results.main_aperture
-    widths = [w for w in results.widths if results.fields_of(a, w) is not None]
-    heights = transition_heights(results)
-    fig = Figure(figsize=(7, 5), layout="constrained")
-    ax = fig.subplots()
-    inset = _inset(ax)
-    d = 2 * results.big_radius
-    for colour, w in zip(_colours(len(widths), "plasma"), widths):
-        p = _bulk(results, a, axis_profile(results.fields_of(a, w)["kinetic_pressure"]))
-        _axis_plot(ax, inset, p["z"].values / d, p.values, colour, _width_label(w))
-        h = heights.get((a, w))
-        if h is not None and math.isfinite(h):
-            ax.axvline(h / d, color=colour, ls=":", lw=1)
-    ax.set(xlabel=r"$z/2r_b$", ylabel=r"kinetic pressure $p^k(r=0)$ (Pa)",
-           title=f"kinetic pressure on the axis, {_label(a)}, several w (dotted: $h_c$)")
-    ax.legend(fontsize=8, loc="center right")
-    inset.set_xlabel(r"$z/2r_b$", fontsize=7)
-    return fig
+    curves = [(a, w, _width_label(w), 2 * results.big_radius) for w in results.widths
+              if results.fields_of(a, w) is not None]
+    return _kinetic_axis_figure(results, curves, r"$z/2r_b$",
+                                f"kinetic pressure on the axis, {_label(a)}, several w (dotted: $h_c$)", "plasma")
 
 
 def _species_figure(results, name, ylabel, title, labels, log_panel) -> Figure:

@@ -123,8 +123,6 @@ def run_sweep(plan: Plan, out: str | Path, scheduler: str | None = None, workers
             if future.status == "error":
                 error = future.exception()
                 outcome.failed[name] = f"{type(error).__name__}: {error}"
-                if after.get(name) in outcome.failed:
-                    outcome.failed[name] = f"not run: {after[name]} failed"
                 log(f"{stamp} FAILED ({outcome.failed[name]})")
                 continue
             result = future.result()
@@ -135,5 +133,8 @@ def run_sweep(plan: Plan, out: str | Path, scheduler: str | None = None, workers
         client.close()
         if cluster is not None:
             cluster.close()
+    for name in outcome.failed:  # a task whose input failed carries its input's error: say so
+        if after.get(name) in outcome.failed:
+            outcome.failed[name] = f"not run: {after[name]} failed"
     return outcome
 

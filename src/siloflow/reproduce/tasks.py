@@ -50,11 +50,11 @@ def discharge(plan: Plan, bed: str | Path, directory: str | Path, aperture: floa
     directory = Path(directory)
     start = time.perf_counter()
     config = plan.discharge_config(aperture, mode)
+    if (directory / "config.toml").exists():
+        _check_same(directory, config)
     if (directory / "summary.json").exists():
-        _check_same(directory, config)
-        return {"task": directory.name, "skipped": True, **json.loads((directory / "summary.json").read_text())}
+        return {**json.loads((directory / "summary.json").read_text()), "task": directory.name, "skipped": True}
     if checkpoints(directory / "checkpoints"):
-        _check_same(directory, config)
         run = SiloRun.resume(directory, threads=threads)
     else:
         for name in RUN_FILES:  # a branch interrupted before its first checkpoint: start it again
