@@ -41,6 +41,9 @@ cylinder_radius = 0.109375
 
 [run.protocol]
 settle_threshold = 1e-4
+
+[run.material]
+youngs_modulus = 1.2e7
 """
 
 
