@@ -15,7 +15,7 @@ import pytest
 import xarray as xr
 
 from siloflow.analysis import read_table
-from siloflow.analysis.paper import axis_profile, orifice_profile, transition_height
+from siloflow.analysis.paper import axis_profile, orifice_profile
 from siloflow.experiments import RunError, SiloRun
 from siloflow.report import FIGURES, load_results, tables
 from siloflow.reproduce import PLANS, PlanError, fields_name, make_plan, run_name
@@ -299,12 +299,18 @@ def test_plans_and_their_errors(tmp_path):
     bad.write_text("reference_aperture = 4\nspeed = 3\n")
     with pytest.raises(PlanError, match="unknown key speed"):
         make_plan("tiny", bad)
+    bad.write_text('preset = "small"\n')
+    with pytest.raises(PlanError, match="preset = 'small' conflicts with --preset tiny"):
+        make_plan("tiny", bad)
     bad.write_text("apertures = [4.0]\n")  # no preset: every key must be given
     with pytest.raises(PlanError, match="reference_aperture is missing"):
         make_plan(path=bad)
 
 
 def test_a_failed_run_is_reported_and_the_others_go_on(sweep, tmp_path, capsys):
+    """Also: the sweep runs on a cluster that is already there (``--scheduler``)."""
+    from dask.distributed import LocalCluster
+
     from siloflow.cli import main
 
     out = tmp_path / "copy"
@@ -315,7 +321,10 @@ def test_a_failed_run_is_reported_and_the_others_go_on(sweep, tmp_path, capsys):
     broken.mkdir()
     (broken / "config.toml").write_text("preset = \"tiny\"\n")  # someone else's run
     (out / "fields" / fields_name(plan.apertures[0], plan.widths[0])).unlink()
-    assert main(["reproduce", "--plan", str(sweep["plan_path"]), "--out", str(out), "--workers", "2"]) == 1
+    with LocalCluster(n_workers=2, threads_per_worker=1, dashboard_address=None) as cluster:
+        status = main(["reproduce", "--plan", str(sweep["plan_path"]), "--out", str(out),
+                       "--scheduler", cluster.scheduler_address])
+    assert status == 1
     captured = capsys.readouterr()
     assert f"{run_name(plan.apertures[0], 'reinsert')}: FAILED (RunError: " in captured.out
     assert "holds a run of another configuration" in captured.out

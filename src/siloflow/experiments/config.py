@@ -270,7 +270,8 @@ def merge_config(base: dict, top: dict) -> dict:
     return out
 
 
-def _one_line(error: ValidationError, source: str) -> str:
+def validation_message(error: ValidationError, source: str) -> str:
+    """The first error of a pydantic validation as one line naming the key and its value."""
     e = error.errors()[0]
     msg = e["msg"].removeprefix("Value error, ")
     if not e["loc"]:
@@ -298,7 +299,7 @@ def config_from_dict(data: dict, source: str = "config", preset: str | None = No
     try:
         return Config.model_validate(data)
     except ValidationError as error:
-        raise ConfigError(_one_line(error, source)) from None
+        raise ConfigError(validation_message(error, source)) from None
 
 
 def load_config(path: str | Path | None = None, preset: str | None = None) -> Config:

@@ -74,7 +74,7 @@ def draw_figures(results: SweepResults, directory: Path) -> dict[int, Path | str
     return drawn
 
 
-def _aperture_rows(results, t) -> str:
+def _aperture_rows(t) -> str:
     header = ["R/r_b", "R (m)", "W_f (kg/s)", "W_r (kg/s)", "φ_bulk", "W_f reinsert (kg/s)", "φ_c(0)",
               "−v_z(0) (m/s)", "rms(v − v₀√(1−(r/R)²))/v₀"]
     rows = [[f"{r['aperture']:g}", f"{r['R']:.4g}", _fmt(r["W_f"], r["W_f_uncertainty"]),
@@ -103,7 +103,7 @@ def _fit_rows(t) -> str:
     return "".join(parts)
 
 
-def _transition_rows(results, t) -> str:
+def _transition_rows(t) -> str:
     rows = [[f"{e['aperture']:g}", f"{e['width']:g}", _fmt(e["h_c"], None, 3), _fmt(e["h_c_over_R"], None, 3)]
             for e in t["transition"]]
     return _table(["R/r_b", "w/r_b", "h_c (m)", "h_c/R"], rows)
@@ -140,12 +140,12 @@ def build_report(directory: str | Path, failed: dict | None = None) -> Path:
     parts += ["<h2>Flow rate and the orifice</h2>",
               "<p>W_f, W_r and φ_bulk: steady window of the remove-mode discharge (block averages); "
               "W_f reinsert: the long reinsert-mode discharge; φ_c(0), v_z(0) and the profile residual: "
-              f"fields at z = 0 with w = {results.fine_width:g} r_b.</p>", _aperture_rows(results, t),
+              f"fields at z = 0 with w = {results.fine_width:g} r_b.</p>", _aperture_rows(t),
               "<h2>Fits</h2><p>Beverloo W = C ρ_b √g (D − k d)^{5/2} on the reinsert-mode W_f (D = 2R, d the mean "
               "diameter, ρ_b = ρ_p φ_bulk), and v_z(0) against √R.</p>", _fit_rows(t),
               "<h2>Transition height</h2><p>h_c: the maximum of the kinetic pressure on the axis above the orifice "
               "(parabolic refinement between grid rows), up to 8 r_b below the top of the dense bed on the axis.</p>",
-              _transition_rows(results, t),
+              _transition_rows(t),
               f"<h2>Species on the axis</h2><p>Means over 0 ≤ z ≤ 2R on the axis, R = {results.main_aperture:g} r_b, "
               f"w = {results.fine_width:g} r_b (Figs. 11, 12).</p>", _species_rows(results, t), "<h2>Figures</h2>"]
     for number, result in drawn.items():

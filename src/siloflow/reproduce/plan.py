@@ -14,9 +14,12 @@ from __future__ import annotations
 import tomllib
 from pathlib import Path
 
+import tomli_w
+
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from ..experiments import Config, ConfigError, config_from_dict, merge_config
+from ..experiments.config import validation_message
 
 
 class PlanError(ValueError):
@@ -96,7 +99,6 @@ class Plan(BaseModel):
         return config_from_dict(data, "plan")
 
     def to_toml(self) -> str:
-        import tomli_w
         return tomli_w.dumps(self.model_dump(exclude_none=True))
 
 
@@ -125,7 +127,8 @@ def _triplet(reference: float) -> list[float]:
 
 PLANS: dict[str, dict] = {
     # 3,000 particles in R_c = 12 r_b (the run preset tiny with a wider silo); 12 r_x scaled by
-    # 7/12, so that the smallest aperture, 7 × 9/16 = 3.94 r_b, still flows (3.4 r_b clogs).
+    # 7/12, so that the smallest aperture, 7 × 9/16 = 3.94 r_b, still flows (3.4 r_b clogs);
+    # about 21 minutes on 2 cores.
     "tiny": {
         "run_preset": "tiny",
         "run": {"particles": {"count": 3000}, "silo": {"cylinder_radius": 12 / 64}},
@@ -150,19 +153,6 @@ PLANS: dict[str, dict] = {
 }
 
 
-def _one_line(error: ValidationError, source: str) -> str:
-    e = error.errors()[0]
-    msg = e["msg"].removeprefix("Value error, ")
-    key = ".".join(str(x) for x in e["loc"])
-    if not key:
-        return f"{source}: {msg}"
-    if e["type"] == "extra_forbidden":
-        return f"{source}: unknown key {key} (= {e['input']!r})"
-    if e["type"] == "missing":
-        return f"{source}: {key} is missing (or name a preset: {', '.join(PLANS)})"
-    return f"{source}: {key} = {e['input']!r}: {msg}"
-
-
 def make_plan(preset: str | None = None, path: str | Path | None = None, **changes) -> Plan:
     """A plan from a preset, a TOML file (which may name its preset) and keyword changes
     (``apertures``, ``widths``, ...; None values are ignored), in that order."""
@@ -176,7 +166,10 @@ def make_plan(preset: str | None = None, path: str | Path | None = None, **chang
             raise PlanError(f"plan file {source!r} does not exist") from None
         except tomllib.TOMLDecodeError as error:
             raise PlanError(f"{source}: not valid TOML ({error})") from None
-    name = preset or data.get("preset") or ("tiny" if path is None else None)
+    named = data.get("preset")
+    if preset is not None and named is not None and named != preset:
+        raise PlanError(f"{source}: preset = {named!r} conflicts with --preset {preset}")
+    name = preset or named or ("tiny" if path is None else None)
     if name is not None:
         if name not in PLANS:
             raise PlanError(f"--preset {name!r} is not one of {', '.join(PLANS)}")
@@ -189,6 +182,9 @@ def make_plan(preset: str | None = None, path: str | Path | None = None, **chang
     try:
         return Plan.model_validate(data)
     except ValidationError as error:
-        raise PlanError(_one_line(error, source)) from None
+        message = validation_message(error, source)
+        if message.endswith("is missing"):
+            message += f" (or name a preset: {', '.join(PLANS)})"
+        raise PlanError(message) from None
     except ConfigError as error:
         raise PlanError(str(error)) from None
