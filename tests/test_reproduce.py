@@ -352,3 +352,5 @@ def test_cli_refuses_bad_input_and_another_plan_in_the_same_directory(sweep, tmp
     assert main(["reproduce", "--out", str(tmp_path / "y"), "--apertures", "40"]) == 2
     assert "aperture 40.0 r_b does not fit" in capsys.readouterr().err
     assert not (tmp_path / "y").exists()
+    assert main(["reproduce", "--out", str(tmp_path), "--report-only"]) == 2
+    assert "holds no sweep (sweep.json is missing)" in capsys.readouterr().err

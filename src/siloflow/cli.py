@@ -326,7 +326,8 @@ def main(argv=None) -> int:
         print(f"siloflow: error: {error}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print("siloflow: interrupted; continue with `siloflow run --resume DIR`", file=sys.stderr)
+        again = "run the same command again" if args.command == "reproduce" else "`siloflow run --resume DIR`"
+        print(f"siloflow: interrupted; continue with {again}", file=sys.stderr)
         return 130
 
 

@@ -193,6 +193,7 @@ class SiloRun:
                                    material=config.material.material(), walls=config.silo.silo(),
                                    gravity=(0.0, 0.0, -config.numerics.gravity), threads=threads,
                                    skin=config.numerics.skin)
+        state["wall_time"] = 0.0  # the branch's own stepping; the bed's is in the bed's directory
         run = cls(directory, config, engine, state, threads, reporter)
         (directory / "config.toml").write_text(config.to_toml())
         _write_json(directory / "resolved.json", config.resolved())

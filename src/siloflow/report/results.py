@@ -87,6 +87,8 @@ class SweepResults:
 def load_results(directory: str | Path) -> SweepResults:
     """Read a sweep directory written by :func:`siloflow.reproduce.run_sweep`."""
     directory = Path(directory)
+    if not (directory / "sweep.json").exists():
+        raise ValueError(f"{directory} holds no sweep (sweep.json is missing): run siloflow reproduce there first")
     manifest = json.loads((directory / "sweep.json").read_text())
     results = SweepResults(directory=directory, manifest=manifest, big_radius=manifest["big_radius"],
                            species_radius=np.asarray(manifest["species_radius"]), density=manifest["density"],

@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
-from .plan import Plan, PlanError, fields_name, run_name
+from .plan import Plan, PlanError, fields_name, make_plan, run_name
 from .tasks import coarse_grain, discharge, settle_bed
 
 
@@ -52,7 +52,6 @@ def prepare(plan: Plan, out: str | Path) -> Path:
         raise PlanError(f"--out {out} exists and is not a directory")
     saved = out / "plan.toml"
     if saved.exists():
-        from .plan import make_plan
         if make_plan(path=saved) != plan:
             raise PlanError(f"--out {out} holds a sweep of another plan ({saved}); use a new --out")
     else:
