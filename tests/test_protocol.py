@@ -77,16 +77,6 @@ def test_mass_is_conserved_at_every_row_in_remove_mode(finished):
     assert flow["t"][-1] == pytest.approx(run.config.protocol.discharge_duration, abs=run.row_time)
 
 
-def test_reinsert_mode_keeps_every_particle(tmp_path):
-    run = SiloRun.create(micro(protocol={"outlet_mode": "reinsert", "discharge_duration": 0.25}), tmp_path / "r")
-    summary = run.run()
-    flow = read_table(tmp_path / "r" / "flow.csv")
-    assert np.all(flow["n_particles"] == 500)
-    assert run.state["reinserted_count"] > 0 and summary["particles_left"] == 500
-    last = read_snapshot(tmp_path / "r" / "snapshots.h5")
-    assert last.id.size == 500 and np.all(np.hypot(last.position[:, 0], last.position[:, 1]) < 7 * R_B)
-
-
 def test_existing_run_is_refused_without_force(finished, tmp_path):
     directory, run, _ = finished
     before = (directory / "flow.csv").read_text()

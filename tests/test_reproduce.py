@@ -17,6 +17,7 @@ import xarray as xr
 from siloflow.analysis import read_table
 from siloflow.analysis.paper import axis_profile, orifice_profile
 from siloflow.experiments import RunError, SiloRun
+from siloflow.io import read_snapshot
 from siloflow.report import FIGURES, load_results, tables
 from siloflow.reproduce import PLANS, PlanError, fields_name, make_plan, run_name
 
@@ -124,10 +125,15 @@ def test_a_branch_from_a_bed_of_another_configuration_is_refused(sweep, tmp_path
 def test_reinsert_runs_keep_every_particle_and_report_only_w_f(sweep):
     out, plan = sweep["out"], sweep["plan"]
     for a in plan.apertures:
-        summary = json.loads((out / "runs" / run_name(a, "reinsert") / "summary.json").read_text())
-        assert summary["particles_left"] == 300
+        directory = out / "runs" / run_name(a, "reinsert")
+        summary = json.loads((directory / "summary.json").read_text())
+        assert summary["particles_left"] == 300 and summary["outlet_mode"] == "reinsert"
         assert "W_r" not in summary["flow"]
-        assert summary["outlet_mode"] == "reinsert"
+        flow = read_table(directory / "flow.csv")
+        assert np.all(flow["n_particles"] == 300) and flow["mass_out"][-1] > 0  # particles left and came back
+        last = read_snapshot(directory / "snapshots.h5")
+        assert np.unique(last.id).size == 300
+        assert np.all(np.hypot(last.position[:, 0], last.position[:, 1]) < 7 * R_B)
 
 
 def _lines(fig, panel=0):
