@@ -34,6 +34,17 @@ def _window(sorted_z, lo, hi):
 
 
 @nb.njit(cache=True, inline="always")
+def _ring_rows(r_grid, point, z, h2):
+    """For a point source at ``point`` seen from the grid row at height z: dz = z − z_p, its ρ,
+    cos α, sin α, and the radii [lo, hi) of the row within the support h."""
+    dz = z - point[2]
+    reach = math.sqrt(max(h2 - dz * dz, 0.0))
+    rho, ca, sa = _basis(point[0], point[1])
+    lo, hi = _window(r_grid, rho - reach, rho + reach)
+    return dz, rho, ca, sa, lo, hi
+
+
+@nb.njit(cache=True, inline="always")
 def _basis(x, y):
     """ρ, cos α, sin α of the point (x, y); on the z axis any basis works (M₁ = M₂ = 0 there)."""
     rho = math.sqrt(x * x + y * y)
@@ -157,15 +168,12 @@ def accumulate_axisymmetric(kind, w, h, amplitude, r_grid, z_grid, table_x, tabl
         first, last = _window(z_sorted, z - h, z + h)
         for k in range(first, last):
             i = order[k]
-            dz = z - position[i, 2]
-            reach = math.sqrt(max(h2 - dz * dz, 0.0))
-            rho, ca, sa = _basis(position[i, 0], position[i, 1])
+            dz, rho, ca, sa, lo, hi = _ring_rows(r_grid, position[i], z, h2)
             vr = ca * velocity[i, 0] + sa * velocity[i, 1]
             vt = -sa * velocity[i, 0] + ca * velocity[i, 1]
             vz = velocity[i, 2]
             m = mass[i]
             s = species[i]
-            lo, hi = _window(r_grid, rho - reach, rho + reach)
             for ir in range(lo, hi):
                 m0, m1, m2 = ring_moments(kind, w, h, amplitude, r_grid[ir], rho, dz, table_x, table_w)
                 if m0 == 0.0:
@@ -211,12 +219,9 @@ def accumulate_axisymmetric(kind, w, h, amplitude, r_grid, z_grid, table_x, tabl
         first, last = _window(point_z_sorted, z - h, z + h)
         for k in range(first, last):
             p = point_order[k]
-            dz = z - point_position[p, 2]
-            reach = math.sqrt(max(h2 - dz * dz, 0.0))
-            rho, ca, sa = _basis(point_position[p, 0], point_position[p, 1])
+            dz, rho, ca, sa, lo, hi = _ring_rows(r_grid, point_position[p], z, h2)
             fr = ca * point_force[p, 0] + sa * point_force[p, 1]
             ft = -sa * point_force[p, 0] + ca * point_force[p, 1]
-            lo, hi = _window(r_grid, rho - reach, rho + reach)
             for ir in range(lo, hi):
                 m0, m1, m2 = ring_moments(kind, w, h, amplitude, r_grid[ir], rho, dz, table_x, table_w)
                 out[iz * n_r + ir, _WALL + 0] += fr * m1
