@@ -26,11 +26,11 @@ def state(engine):
 def test_small_capacities_grow_without_losing_contacts(rng):
     seed = rng.integers(1 << 30)
     roomy = settling_silo(np.random.default_rng(seed))
-    tight = settling_silo(np.random.default_rng(seed), neighbour_capacity=1, history_capacity=1)
+    tight = settling_silo(np.random.default_rng(seed), neighbour_capacity=1)
     for _ in range(5):
         roomy.step(8000)
         tight.step(8000)
-    assert tight.capacities["history"] > 1 and tight.capacities["neighbours"] > 1
+    assert tight.capacities["neighbours"] > 1
     assert len(tight.contacts().pairs) > tight.n // 2
     for a, b in zip(state(roomy), state(tight)):
         np.testing.assert_array_equal(a, b)
@@ -98,9 +98,12 @@ def test_relocated_particles_restart_at_rest_without_springs(rng):
     # each spring is stored once, in the row of the pair's lower id, and only for touching pairs
     a = engine._arrays
     touching = {tuple(p) for p in c.pairs}
-    stored = {(int(a.ids[row]), int(a.hist_partner[row, h])) for row in range(engine.n)
-              for h in range(a.hist_count[row])}
-    assert stored <= touching and all(i < j for i, j in stored)
+    # (the whole row: a slot past the row's end must not keep a stale spring)
+    stored = [(int(a.ids[row]), int(a.hist_partner[row, h])) for row in range(engine.n)
+              for h in range(a.hist_partner.shape[1]) if a.hist_partner[row, h] >= 0]
+    assert set(stored) <= touching and all(i < j for i, j in stored) and len(set(stored)) == len(stored)
+    assert all(a.hist_partner[row, a.hist_count[row]:].max(initial=-1) == -1 for row in range(engine.n))
+    assert {tuple(p) for p in engine.state().spring_pairs} == touching
     assert len(c.pairs) > 0
 
 

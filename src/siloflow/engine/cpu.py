@@ -40,10 +40,6 @@ from ..physics import rotation as _rotation
 _jit = numba.njit(cache=True, error_model="numpy")
 _inline = numba.njit(cache=True, error_model="numpy", inline="always")
 _parallel = numba.njit(cache=True, error_model="numpy", parallel=True)
-# The two functions that launch the force kernel are compiled at every start (about 5 s): their
-# cached build ran the force kernel at half the speed on two threads (measured with
-# benchmarks/engine.py, 20,000 particles; the kernels they call are cached).
-_per_start = numba.njit(error_model="numpy")
 contact_kinematics = _jit(_contact.contact_kinematics)
 contact_force = _jit(_contact.contact_force)
 advance_quaternion = _jit(_rotation.advance_quaternion)
@@ -54,7 +50,6 @@ plate_contact = _jit(_silo.plate_contact)
 DONE = 0
 OUTLET = 1              # step completed, some particles are below the outlet
 NEIGHBOUR_OVERFLOW = 2  # stopped after the drift: grow the neighbour list, rebuild, finish the step
-HISTORY_OVERFLOW = 3    # stopped after the forces: grow the history, repair flagged rows, kick
 
 # Columns of the law tables (Params.pair_law (S, S, 5) and Params.wall_law (2, S, 5)).
 K_N, GAMMA_N, K_T, GAMMA_T, MU = range(5)
@@ -178,41 +173,33 @@ def half_kick(st, p, n):
 
 
 @_parallel
-def _forces_loop(pos, vel, omega, species, ids, force, torque, nbr, nbr_count, hist_partner, hist_xi,
-                 hist_count, wall_xi, row_overflow, thread_partner, thread_xi, cell_start, layers, radius, mass,
-                 pair_law, wall_law, gx, gy, gz, spring_dt, clamp, has_cylinder, cylinder_radius, has_plate,
-                 orifice_radius, n, update_history, only_flagged, workers):
-    hist_cap = hist_partner.shape[1]
+def _forces_loop(pos, vel, omega, species, ids, force, torque, nbr, nbr_count, hist_partner, hist_xi, wall_xi,
+                 cell_start, layers, radius, mass, pair_law, wall_law, gx, gy, gz, spring_dt, clamp, has_cylinder,
+                 cylinder_radius, has_plate, orifice_radius, n, update_history, workers):
     cells_per_layer = layers[0]
     n_layers = layers[1]
-    if not only_flagged:
-        for i in prange(n):
-            m = mass[species[i]]
-            force[i, 0] = m * gx
-            force[i, 1] = m * gy
-            force[i, 2] = m * gz
-            torque[i, 0] = 0.0
-            torque[i, 1] = 0.0
-            torque[i, 2] = 0.0
+    for i in prange(n):
+        m = mass[species[i]]
+        force[i, 0] = m * gx
+        force[i, 1] = m * gy
+        force[i, 2] = m * gz
+        torque[i, 0] = 0.0
+        torque[i, 1] = 0.0
+        torque[i, 2] = 0.0
     # Chunks of two cell layers. A row's partners lie at most one layer away, so chunks of one
     # colour (every other chunk) never write the same particle: they run in parallel, the two
     # colours one after the other. The order of every sum is fixed by the slots alone.
     n_chunks = (n_layers + 1) // 2
-    overflow = 0
     # Chunks differ in size (a bed below empty layers): deal them out round-robin, one worker
     # per thread, so that every thread gets its share of the bed.
     for colour in range(2):
         n_colour = (n_chunks - colour + 1) // 2
         for worker in prange(workers):
-            tid = numba.get_thread_id()
-            chunk_overflow = 0
             for kk in range(worker, n_colour, workers):
                 k = 2 * kk + colour
                 first = cell_start[2 * k * cells_per_layer]
                 last = cell_start[min(2 * k + 2, n_layers) * cells_per_layer]
                 for i in range(first, last):
-                    if only_flagged and row_overflow[i] == 0:
-                        continue
                     si = species[i]
                     ri = radius[si]
                     x0 = pos[i, 0]
@@ -230,8 +217,7 @@ def _forces_loop(pos, vel, omega, species, ids, force, torque, nbr, nbr_count, h
                     tx = 0.0
                     ty = 0.0
                     tz = 0.0
-                    n_hist = hist_count[i]
-                    n_new = 0
+                    # History slot q belongs to neighbour q (align_history): no search.
                     for q in range(nbr_count[i]):
                         j = nbr[i, q]
                         sj = species[j]
@@ -242,37 +228,33 @@ def _forces_loop(pos, vel, omega, species, ids, force, torque, nbr, nbr_count, h
                         dz = x2 - pos[j, 2]
                         d2 = dx * dx + dy * dy + dz * dz
                         if d2 >= rs * rs:
+                            if update_history:  # an open contact loses its spring
+                                hist_partner[i, q] = -1
+                                hist_xi[i, q, 0] = 0.0
+                                hist_xi[i, q, 1] = 0.0
+                                hist_xi[i, q, 2] = 0.0
                             continue
-                        partner = ids[j]
-                        s0, s1, s2 = _stored_spring(hist_partner, hist_xi, i, n_hist, partner)
                         overlap, nx, ny, nz, ax, ay, az, f = _pair(
                             dx, dy, dz, d2, ri, rj, pair_law[si, sj], vi0, vi1, vi2, wi0, wi1, wi2,
                             vel[j, 0], vel[j, 1], vel[j, 2], omega[j, 0], omega[j, 1], omega[j, 2],
-                            s0, s1, s2, spring_dt, clamp)
+                            hist_xi[i, q, 0], hist_xi[i, q, 1], hist_xi[i, q, 2], spring_dt, clamp)
                         fx, fy, fz, tx, ty, tz = _add_contact(fx, fy, fz, tx, ty, tz, ax, ay, az, f)
-                        if not only_flagged:
-                            # Newton's third law; j's own lever arm a_j = (r_j − δ/2) n, torque a_j × (−F_t).
-                            arm = rj - 0.5 * overlap
-                            t = _torque(arm * nx, arm * ny, arm * nz, f)
-                            force[j, 0] -= f[0]
-                            force[j, 1] -= f[1]
-                            force[j, 2] -= f[2]
-                            torque[j, 0] -= t[0]
-                            torque[j, 1] -= t[1]
-                            torque[j, 2] -= t[2]
-                        thread_partner[tid, n_new] = partner
-                        thread_xi[tid, n_new, 0] = f[6]
-                        thread_xi[tid, n_new, 1] = f[7]
-                        thread_xi[tid, n_new, 2] = f[8]
-                        n_new += 1
+                        # Newton's third law; j's own lever arm a_j = (r_j − δ/2) n, torque a_j × (−F_t).
+                        arm = rj - 0.5 * overlap
+                        t = _torque(arm * nx, arm * ny, arm * nz, f)
+                        force[j, 0] -= f[0]
+                        force[j, 1] -= f[1]
+                        force[j, 2] -= f[2]
+                        torque[j, 0] -= t[0]
+                        torque[j, 1] -= t[1]
+                        torque[j, 2] -= t[2]
+                        if update_history:
+                            hist_partner[i, q] = ids[j]
+                            hist_xi[i, q, 0] = f[6]
+                            hist_xi[i, q, 1] = f[7]
+                            hist_xi[i, q, 2] = f[8]
 
-                    # Walls: one spring slot per wall, 0 when not touching; written only if the row fits.
-                    c0 = 0.0
-                    c1 = 0.0
-                    c2 = 0.0
-                    p0 = 0.0
-                    p1 = 0.0
-                    p2 = 0.0
+                    # Walls: one spring slot per wall, 0 when not touching.
                     for wall in range(2):
                         overlap, nx, ny, nz = _wall_geometry(wall, x0, x1, x2, ri, has_cylinder, cylinder_radius,
                                                              has_plate, orifice_radius)
@@ -281,58 +263,82 @@ def _forces_loop(pos, vel, omega, species, ids, force, torque, nbr, nbr_count, h
                                                   wi0, wi1, wi2, wall_xi[i, wall, 0], wall_xi[i, wall, 1],
                                                   wall_xi[i, wall, 2], spring_dt, clamp)
                             fx, fy, fz, tx, ty, tz = _add_contact(fx, fy, fz, tx, ty, tz, ax, ay, az, f)
-                            if wall == 0:
-                                c0, c1, c2 = f[6], f[7], f[8]
-                            else:
-                                p0, p1, p2 = f[6], f[7], f[8]
+                            if update_history:
+                                wall_xi[i, wall, 0] = f[6]
+                                wall_xi[i, wall, 1] = f[7]
+                                wall_xi[i, wall, 2] = f[8]
+                        elif update_history:
+                            wall_xi[i, wall, 0] = 0.0
+                            wall_xi[i, wall, 1] = 0.0
+                            wall_xi[i, wall, 2] = 0.0
 
-                    if not only_flagged:
-                        force[i, 0] += fx
-                        force[i, 1] += fy
-                        force[i, 2] += fz
-                        torque[i, 0] += tx
-                        torque[i, 1] += ty
-                        torque[i, 2] += tz
-                    if update_history:
-                        if n_new <= hist_cap:
-                            for h in range(n_new):
-                                hist_partner[i, h] = thread_partner[tid, h]
-                                hist_xi[i, h, 0] = thread_xi[tid, h, 0]
-                                hist_xi[i, h, 1] = thread_xi[tid, h, 1]
-                                hist_xi[i, h, 2] = thread_xi[tid, h, 2]
-                            hist_count[i] = n_new
-                            wall_xi[i, 0, 0] = c0
-                            wall_xi[i, 0, 1] = c1
-                            wall_xi[i, 0, 2] = c2
-                            wall_xi[i, 1, 0] = p0
-                            wall_xi[i, 1, 1] = p1
-                            wall_xi[i, 1, 2] = p2
-                            row_overflow[i] = 0
-                        else:
-                            row_overflow[i] = 1
-                            chunk_overflow += 1
-            overflow += chunk_overflow
-    return overflow
+                    force[i, 0] += fx
+                    force[i, 1] += fy
+                    force[i, 2] += fz
+                    torque[i, 0] += tx
+                    torque[i, 1] += ty
+                    torque[i, 2] += tz
 
 
-@_per_start
-def compute_forces(st, p, n, update_history, only_flagged):
+@_jit
+def compute_forces(st, p, n, update_history, workers):
     """Total force and torque on every particle from its contacts, walls and gravity.
 
     Each pair is evaluated once, in the row of its lower id, and applied to both particles.
-    With ``update_history`` the tangential springs are advanced by Δt and stored; contacts that
-    opened lose their spring. A history row that does not fit is not written at all and its slot
-    is flagged in ``row_overflow``; after growing the history, calling again with
-    ``only_flagged`` recomputes the springs of exactly those rows (their old springs are intact)
-    and leaves the forces alone. Returns the number of rows that did not fit.
+    With ``update_history`` the tangential springs are advanced by Δt and stored in place
+    (the history row must be aligned with the neighbour row, see :func:`align_history`);
+    contacts that opened lose their spring. ``workers``: the number of Numba threads (passed in:
+    reading it inside a compiled function would keep the function out of the on-disk cache).
     """
     spring_dt = p.dt if update_history else 0.0
-    return _forces_loop(st.pos, st.vel, st.omega, st.species, st.ids, st.force, st.torque, st.nbr, st.nbr_count,
-                        st.hist_partner, st.hist_xi, st.hist_count, st.wall_xi, st.row_overflow,
-                        st.thread_partner, st.thread_xi, st.cell_start, st.layers, p.radius, p.mass, p.pair_law,
-                        p.wall_law, p.gx, p.gy, p.gz, spring_dt, p.clamp_normal, p.has_cylinder,
-                        p.cylinder_radius, p.has_plate, p.orifice_radius, n, update_history, only_flagged,
-                        numba.get_num_threads())
+    _forces_loop(st.pos, st.vel, st.omega, st.species, st.ids, st.force, st.torque, st.nbr, st.nbr_count,
+                 st.hist_partner, st.hist_xi, st.wall_xi, st.cell_start, st.layers, p.radius, p.mass, p.pair_law,
+                 p.wall_law, p.gx, p.gy, p.gz, spring_dt, p.clamp_normal, p.has_cylinder, p.cylinder_radius,
+                 p.has_plate, p.orifice_radius, n, update_history, workers)
+
+
+@_parallel
+def _align_loop(ids, nbr, nbr_count, hist_partner, hist_xi, hist_count, thread_partner, thread_xi, n):
+    for i in prange(n):
+        tid = numba.get_thread_id()
+        old = hist_count[i]
+        for h in range(old):
+            thread_partner[tid, h] = hist_partner[i, h]
+            thread_xi[tid, h, 0] = hist_xi[i, h, 0]
+            thread_xi[tid, h, 1] = hist_xi[i, h, 1]
+            thread_xi[tid, h, 2] = hist_xi[i, h, 2]
+        for q in range(nbr_count[i]):
+            partner = ids[nbr[i, q]]
+            hist_partner[i, q] = -1
+            hist_xi[i, q, 0] = 0.0
+            hist_xi[i, q, 1] = 0.0
+            hist_xi[i, q, 2] = 0.0
+            for h in range(old):
+                if thread_partner[tid, h] == partner:
+                    hist_partner[i, q] = partner
+                    hist_xi[i, q, 0] = thread_xi[tid, h, 0]
+                    hist_xi[i, q, 1] = thread_xi[tid, h, 1]
+                    hist_xi[i, q, 2] = thread_xi[tid, h, 2]
+                    break
+        for q in range(nbr_count[i], old):  # a shorter row: no stale spring past its end
+            hist_partner[i, q] = -1
+            hist_xi[i, q, 0] = 0.0
+            hist_xi[i, q, 1] = 0.0
+            hist_xi[i, q, 2] = 0.0
+        hist_count[i] = nbr_count[i]
+
+
+@_jit
+def align_history(st, n):
+    """Put each spring in the history slot of its neighbour: after this, slot q of row i holds the
+    spring with neighbour ``nbr[i, q]`` (partner id), or partner −1 and ξ = 0 when there is none.
+
+    Springs are found by partner id, so any earlier layout of a row (aligned with an older list,
+    or packed as :meth:`Engine.from_state` writes it) is accepted; springs of pairs no longer in
+    the list are dropped (they cannot touch: the list holds every pair within the skin).
+    """
+    _align_loop(st.ids, st.nbr, st.nbr_count, st.hist_partner, st.hist_xi, st.hist_count, st.thread_partner,
+                st.thread_xi, n)
 
 
 @_parallel
@@ -363,7 +369,7 @@ def _permute_history(st, n):
     Serial, but it touches each row once and needs one row of scratch space, not a second copy.
     """
     order = st.order
-    done = st.row_overflow
+    done = st.scratch_i  # free once the gathers are done
     cap = st.hist_partner.shape[1]
     tmp_partner = np.empty(cap, np.int32)
     tmp_xi = np.empty((cap, 3))
@@ -489,8 +495,9 @@ def rebuild(st, p, n):
     Cells are cubes of edge ≥ 2 r_max + skin over the particles' bounding box, numbered with x
     fastest; a counting sort puts each cell's particles in consecutive slots. A pair (i, j) is a
     neighbour when |x_i − x_j| < r_i + r_j + skin; it is listed once, in the row of the lower id.
-    Returns the largest neighbour count; when it exceeds the capacity the list is incomplete and
-    must be rebuilt after growing it.
+    The history rows are then aligned with the new list (:func:`align_history`). Returns the
+    largest neighbour count; when it exceeds the capacity the list is incomplete, the history is
+    left as it was, and the list must be rebuilt after growing it.
     """
     lo0, lo1, lo2, hi0, hi1, hi2 = _bounds_loop(st.pos, n)
     max_cells = st.cell_fill.shape[0]
@@ -525,17 +532,20 @@ def rebuild(st, p, n):
     permute(st, n)
     st.layers[0] = nx * ny
     st.layers[1] = nz
-    return _neighbour_loop(st.pos, st.species, st.ids, st.cell_of, start, st.nbr, st.nbr_count, st.pos_ref,
+    most = _neighbour_loop(st.pos, st.species, st.ids, st.cell_of, start, st.nbr, st.nbr_count, st.pos_ref,
                            p.radius, p.skin, n, nx, ny, nz)
+    if most <= st.nbr.shape[1]:  # an incomplete list would drop springs: the caller grows it first
+        align_history(st, n)
+    return most
 
 
-@_per_start
-def advance(st, p, n, n_steps):
+@_jit
+def advance(st, p, n, n_steps, workers):
     """Run up to ``n_steps`` time steps. Returns (status, steps completed, rebuilds).
 
     On entry and on DONE/OUTLET the velocities are on-step and the forces belong to the
-    positions. NEIGHBOUR_OVERFLOW and HISTORY_OVERFLOW leave the current step unfinished (not
-    counted); the caller grows the storage and finishes it.
+    positions. NEIGHBOUR_OVERFLOW leaves the current step unfinished (not counted); the caller
+    grows the list, rebuilds it and finishes the step.
     """
     skin2 = (0.5 * p.skin) ** 2
     half_kicks = 1
@@ -547,8 +557,7 @@ def advance(st, p, n, n_steps):
             rebuilds += 1
             if rebuild(st, p, n) > st.nbr.shape[1]:
                 return NEIGHBOUR_OVERFLOW, step, rebuilds
-        if compute_forces(st, p, n, True, False) > 0:
-            return HISTORY_OVERFLOW, step, rebuilds
+        compute_forces(st, p, n, True, workers)
         if below > 0 or step == n_steps - 1:
             half_kick(st, p, n)
             return (OUTLET if below > 0 else DONE), step + 1, rebuilds
@@ -657,20 +666,16 @@ def fill_contacts(st, p, n, back, pair_ids, pair_force, pair_point, pair_overlap
 @_parallel
 def _forget_loop(ids, hist_partner, hist_xi, hist_count, wall_xi, forget, n):
     for i in prange(n):
-        if forget[ids[i]]:
-            hist_count[i] = 0
+        own = forget[ids[i]]
+        if own:
             for wall in range(wall_xi.shape[1]):
                 for d in range(3):
                     wall_xi[i, wall, d] = 0.0
-            continue
-        w = 0
         for g in range(hist_count[i]):
-            if not forget[hist_partner[i, g]]:
-                hist_partner[i, w] = hist_partner[i, g]
+            if own or (hist_partner[i, g] >= 0 and forget[hist_partner[i, g]]):
+                hist_partner[i, g] = -1  # in place: the row stays aligned with the neighbour list
                 for d in range(3):
-                    hist_xi[i, w, d] = hist_xi[i, g, d]
-                w += 1
-        hist_count[i] = w
+                    hist_xi[i, g, d] = 0.0
 
 
 @_jit

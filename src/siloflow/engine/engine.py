@@ -14,7 +14,7 @@ from ..geometry.silo import Silo
 from ..physics.parameters import ContactTable, Material
 from ..physics.species import SpeciesTable
 from . import cpu
-from .state import Arrays, Params, allocate, grow_history, grow_neighbours, memory_bytes
+from .state import Arrays, Params, allocate, grow_neighbours, memory_bytes
 
 GRAVITY = (0.0, 0.0, -10.0)  # m/s^2, the paper's g along −z
 
@@ -51,7 +51,8 @@ class EngineState:
     orientations (N, 4), forces, torques (N, 3) at the last evaluation; spring_pairs (M, 2)
     (i < j ids) and springs (M, 3) the tangential springs as i sees them; wall_springs (N, 2, 3)
     per particle and wall; steps (time = steps × dt), dt, orifice_open,
-    removed_mass, removed_count, forces_from_half_step, neighbour_capacity, history_capacity.
+    removed_mass, removed_count, forces_from_half_step, neighbour_capacity, history_capacity (the
+    same: a spring slot per neighbour slot; kept so that checkpoints keep their layout).
     """
 
     ids: np.ndarray
@@ -115,8 +116,8 @@ class Engine:
     gravity             m/s^2.
     threads             Numba threads (default: all cores).
     force_dt            allow dt > t_c/5.
-    neighbour_capacity, history_capacity   initial slots per particle for neighbours and for
-                        contact springs; both grow by themselves when a particle needs more.
+    neighbour_capacity  initial neighbour slots per particle (each with its contact-spring slot);
+                        grows by itself when a particle needs more.
     ids                 (N,) distinct non-negative particle ids; default 0 … N−1 in the order given.
 
     Every array read from the engine is in ascending id order.
@@ -126,7 +127,7 @@ class Engine:
                  material: Material = Material(), walls: Silo | None = None, velocities=None,
                  angular_velocities=None, orientations=None, dt: float | None = None, skin: float | None = None,
                  gravity=GRAVITY, threads: int | None = None, force_dt: bool = False,
-                 neighbour_capacity: int = 16, history_capacity: int = 8, ids=None):
+                 neighbour_capacity: int = 16, ids=None):
         pos = np.asarray(positions, dtype=np.float64)
         if pos.ndim != 2 or pos.shape[1] != 3 or pos.shape[0] == 0:
             raise ValueError(f"positions: shape {pos.shape} should be (N, 3) with N >= 1")
@@ -180,17 +181,15 @@ class Engine:
             dt=float(dt), skin=skin, cell_size=2.0 * r_max + skin, clamp_normal=bool(material.clamp_normal))
         self._set_walls(self.walls)
 
-        for name, value in (("neighbour_capacity", neighbour_capacity), ("history_capacity", history_capacity)):
-            if int(value) != value or value < 1:
-                raise ValueError(f"{name} = {value!r} must be a positive integer")
+        if int(neighbour_capacity) != neighbour_capacity or neighbour_capacity < 1:
+            raise ValueError(f"neighbour_capacity = {neighbour_capacity!r} must be a positive integer")
         if ids is None:
             ids = np.arange(n)
         ids = np.asarray(ids)
         if ids.shape != (n,) or not np.issubdtype(ids.dtype, np.integer) or ids.min() < 0 \
                 or np.unique(ids).size != n:
             raise ValueError(f"ids: {n} distinct non-negative integers are needed")
-        self._arrays = allocate(capacity=n, n_ids=int(ids.max()) + 1, hist_cap=int(history_capacity),
-                                nbr_cap=int(neighbour_capacity))
+        self._arrays = allocate(capacity=n, n_ids=int(ids.max()) + 1, nbr_cap=int(neighbour_capacity))
         a = self._arrays
         a.pos[:] = pos
         a.vel[:] = _as_vectors("velocities", velocities, n, 3)
@@ -262,18 +261,9 @@ class Engine:
                 return
             self._arrays = grow_neighbours(self._arrays, int(most * 1.25) + 2)
 
-    def _grow_history(self):
-        """Grow the history rows and recompute the rows that did not fit (their springs are intact)."""
-        overflow = 1
-        while overflow:
-            needed = int(self._arrays.nbr_count[: self._n].max())
-            self._arrays = grow_history(self._arrays, max(needed, int(self._arrays.hist_partner.shape[1] * 1.5)))
-            overflow = cpu.compute_forces(self._arrays, self._params, self._n, True, True)
-
     def _forces(self, update_history: bool):
         self._forces_from_half_step = update_history
-        if cpu.compute_forces(self._arrays, self._params, self._n, update_history, False):
-            self._grow_history()
+        cpu.compute_forces(self._arrays, self._params, self._n, update_history, numba.get_num_threads())
 
     def step(self, n_steps: int = 1, on_outlet=None) -> None:
         """Advance ``n_steps`` time steps.
@@ -287,14 +277,12 @@ class Engine:
         self._threads()
         remaining = int(n_steps)
         while remaining > 0 and self._n > 0:
-            status, done, rebuilds = cpu.advance(self._arrays, self._params, self._n, remaining)
+            status, done, rebuilds = cpu.advance(self._arrays, self._params, self._n, remaining,
+                                                 numba.get_num_threads())
             self.rebuilds += rebuilds
             if status == cpu.NEIGHBOUR_OVERFLOW:  # finish the step after growing the list
                 self._rebuild()
                 self._forces(update_history=True)
-            elif status == cpu.HISTORY_OVERFLOW:
-                self._grow_history()
-            if status in (cpu.NEIGHBOUR_OVERFLOW, cpu.HISTORY_OVERFLOW):
                 cpu.half_kick(self._arrays, self._params, self._n)
                 done += 1
             if done:
@@ -406,9 +394,9 @@ class Engine:
         a.order[:n] = np.argsort(a.ids[:n], kind="stable")
         cpu.permute(a, n)
         self._rebuild()
-        counts = a.hist_count[:n]
-        filled = np.arange(a.hist_partner.shape[1])[None, :] < counts[:, None]
-        pairs = np.stack([np.repeat(a.ids[:n], counts), a.hist_partner[:n][filled]], axis=1).astype(np.int64)
+        filled = a.hist_partner[:n] >= 0
+        pairs = np.stack([np.repeat(a.ids[:n], filled.sum(axis=1)), a.hist_partner[:n][filled]],
+                         axis=1).astype(np.int64)
         order = np.lexsort((pairs[:, 1], pairs[:, 0]))
         return EngineState(
             ids=self.ids, species=self.species, positions=self.positions, velocities=self.velocities,
@@ -417,7 +405,7 @@ class Engine:
             wall_springs=self._by_id(a.wall_xi), steps=self.steps, dt=self.dt,
             orifice_open=self.walls.orifice_open, removed_mass=self.removed_mass, removed_count=self.removed_count,
             forces_from_half_step=self._forces_from_half_step, neighbour_capacity=a.nbr.shape[1],
-            history_capacity=a.hist_partner.shape[1])
+            history_capacity=a.nbr.shape[1])
 
     @classmethod
     def from_state(cls, state: EngineState, *, species_table: SpeciesTable, material: Material = Material(),
@@ -430,7 +418,7 @@ class Engine:
                      walls=walls, velocities=state.velocities, angular_velocities=state.angular_velocities,
                      orientations=state.orientations, dt=state.dt, skin=skin, gravity=gravity, threads=threads,
                      force_dt=True, neighbour_capacity=state.neighbour_capacity,
-                     history_capacity=state.history_capacity, ids=state.ids)
+                     ids=state.ids)
         a, n = engine._arrays, engine._n
         slots = a.slot_of[np.asarray(state.ids)]
         a.quat[slots] = state.orientations  # as stored, not renormalised
@@ -442,12 +430,16 @@ class Engine:
         order = np.argsort(rows, kind="stable")
         rows = rows[order]
         counts = np.bincount(rows, minlength=n)
-        if counts.max(initial=0) > a.hist_partner.shape[1]:
-            a = engine._arrays = grow_history(a, int(counts.max()))
+        if counts.max(initial=0) > a.nbr.shape[1]:  # only for a state not made by Engine.state()
+            a = engine._arrays = grow_neighbours(a, int(counts.max()))
+            engine._rebuild()
         column = np.arange(rows.size) - np.repeat(np.cumsum(counts) - counts, counts)
+        a.hist_partner[:n] = -1
+        a.hist_xi[:n] = 0.0
         a.hist_partner[rows, column] = pairs[order, 1]
         a.hist_xi[rows, column] = np.asarray(state.springs)[order]
         a.hist_count[:n] = counts
+        cpu.align_history(a, n)  # packed rows → one slot per neighbour
         engine.steps = int(state.steps)
         engine.removed_mass = float(state.removed_mass)
         engine.removed_count = int(state.removed_count)
@@ -548,7 +540,8 @@ class Engine:
 
     @property
     def capacities(self) -> dict[str, int]:
-        return {"neighbours": self._arrays.nbr.shape[1], "history": self._arrays.hist_partner.shape[1]}
+        """Slots per particle of the neighbour list (each with its contact-spring slot)."""
+        return {"neighbours": self._arrays.nbr.shape[1]}
 
 
 __all__ = ["Engine", "EngineState", "Contacts", "GRAVITY"]

@@ -3,7 +3,9 @@
 Arrays are grouped in named tuples so that compiled kernels take one argument per group.
 Particle arrays are stored in *sorted* order (re-sorted by cell at every neighbour-list build);
 ``ids`` gives each slot's permanent particle id and ``slot_of`` the way back. Each slot's contact
-history row moves with the particle; partners are named by id, so a re-sort never rewrites them.
+history row moves with the particle and has one slot per neighbour slot: slot q holds the spring
+with neighbour q (aligned at every build), so the force kernel reads and writes it without a
+search. Partners are named by id, so a re-sort never rewrites them.
 """
 
 from __future__ import annotations
@@ -31,12 +33,11 @@ class Arrays(NamedTuple):
     order: np.ndarray        # (cap,) int32 permutation scratch
     scratch_f: np.ndarray    # (cap, 4) float64 permutation scratch
     scratch_i: np.ndarray    # (cap,) int32 permutation scratch
-    row_overflow: np.ndarray  # (cap,) uint8, 1 where a history row did not fit
     slot_of: np.ndarray      # (n_ids,) int32 slot of each id, -1 once removed
-    # contact history per slot, in the row of the pair's lower id
-    hist_partner: np.ndarray  # (cap, hist_cap) int32 partner id (always higher than the row's id)
-    hist_xi: np.ndarray       # (cap, hist_cap, 3) tangential spring ξ as the lower id sees it (m)
-    hist_count: np.ndarray    # (cap,) int32
+    # contact history per slot, in the row of the pair's lower id, slot q = neighbour q
+    hist_partner: np.ndarray  # (cap, nbr_cap) int32 partner id (higher than the row's id), -1: no spring
+    hist_xi: np.ndarray       # (cap, nbr_cap, 3) tangential spring ξ as the lower id sees it (m), 0 if none
+    hist_count: np.ndarray    # (cap,) int32 slots in use (= nbr_count once aligned)
     wall_xi: np.ndarray       # (cap, N_WALLS, 3) tangential spring with each wall (m)
     # neighbour list (half: each pair once, in the row of the lower id), sorted slots
     nbr: np.ndarray          # (cap, nbr_cap) int32
@@ -45,7 +46,7 @@ class Arrays(NamedTuple):
     cell_start: np.ndarray   # (max_cells + 1,) int32
     cell_fill: np.ndarray    # (max_cells,) int32
     layers: np.ndarray       # (2,) int64: cells per z layer, number of z layers (of the last build)
-    # per-thread row buffers for the history update
+    # per-thread row buffers for aligning the history
     thread_partner: np.ndarray  # (threads, nbr_cap + padding) int32
     thread_xi: np.ndarray       # (threads, nbr_cap + padding, 3)
 
@@ -72,7 +73,7 @@ class Params(NamedTuple):
     outlet_z: float
 
 
-def allocate(capacity: int, n_ids: int, hist_cap: int, nbr_cap: int) -> Arrays:
+def allocate(capacity: int, n_ids: int, nbr_cap: int) -> Arrays:
     """Allocate every array of the state (nothing is allocated later, except on growth)."""
     threads = numba.config.NUMBA_NUM_THREADS
     f = np.float64
@@ -83,9 +84,9 @@ def allocate(capacity: int, n_ids: int, hist_cap: int, nbr_cap: int) -> Arrays:
         quat=np.zeros((capacity, 4), f), force=np.zeros((capacity, 3), f), torque=np.zeros((capacity, 3), f),
         pos_ref=np.zeros((capacity, 3), f), species=np.zeros(capacity, i32), ids=np.zeros(capacity, i32),
         cell_of=np.zeros(capacity, i32), order=np.zeros(capacity, i32), scratch_f=np.zeros((capacity, 4), f),
-        scratch_i=np.zeros(capacity, i32), row_overflow=np.zeros(capacity, np.uint8),
+        scratch_i=np.zeros(capacity, i32),
         slot_of=np.full(n_ids, -1, i32),
-        hist_partner=np.full((capacity, hist_cap), -1, i32), hist_xi=np.zeros((capacity, hist_cap, 3), f),
+        hist_partner=np.full((capacity, nbr_cap), -1, i32), hist_xi=np.zeros((capacity, nbr_cap, 3), f),
         hist_count=np.zeros(capacity, i32), wall_xi=np.zeros((capacity, N_WALLS, 3), f),
         nbr=np.zeros((capacity, nbr_cap), i32), nbr_count=np.zeros(capacity, i32),
         cell_start=np.zeros(max_cells + 1, i32), cell_fill=np.zeros(max_cells, i32), layers=np.zeros(2, np.int64),
@@ -94,26 +95,21 @@ def allocate(capacity: int, n_ids: int, hist_cap: int, nbr_cap: int) -> Arrays:
 
 
 def thread_buffers(threads: int, nbr_cap: int) -> dict:
-    """One row per thread for rebuilding a history row. Rows are padded by 128 bytes so that two
+    """One row per thread for realigning a history row. Rows are padded by 128 bytes so that two
     threads never write the same cache line (false sharing cost a factor of two)."""
     return dict(thread_partner=np.zeros((threads, nbr_cap + 32), np.int32),
                 thread_xi=np.zeros((threads, nbr_cap + 6, 3)))
 
 
-def grow_history(arrays: Arrays, hist_cap: int) -> Arrays:
-    """A copy of ``arrays`` whose history rows hold ``hist_cap`` contacts (old entries kept)."""
-    rows, old = arrays.hist_partner.shape
-    partner = np.full((rows, hist_cap), -1, np.int32)
-    xi = np.zeros((rows, hist_cap, 3))
+def grow_neighbours(arrays: Arrays, nbr_cap: int) -> Arrays:
+    """A copy of ``arrays`` with ``nbr_cap`` neighbour and history slots per particle (history
+    entries kept; the list must be rebuilt, which realigns them)."""
+    capacity, old = arrays.hist_partner.shape
+    partner = np.full((capacity, nbr_cap), -1, np.int32)
+    xi = np.zeros((capacity, nbr_cap, 3))
     partner[:, :old] = arrays.hist_partner
     xi[:, :old] = arrays.hist_xi
-    return arrays._replace(hist_partner=partner, hist_xi=xi)
-
-
-def grow_neighbours(arrays: Arrays, nbr_cap: int) -> Arrays:
-    """A copy of ``arrays`` with ``nbr_cap`` neighbour slots per particle (the list must be rebuilt)."""
-    capacity = arrays.nbr.shape[0]
-    return arrays._replace(nbr=np.zeros((capacity, nbr_cap), np.int32),
+    return arrays._replace(nbr=np.zeros((capacity, nbr_cap), np.int32), hist_partner=partner, hist_xi=xi,
                            **thread_buffers(arrays.thread_partner.shape[0], nbr_cap))
 
 

@@ -1,0 +1,335 @@
+"""The fixed silo benchmark behind ``siloflow bench``: engine throughput on a dense settled bed.
+
+The problem (also built for LIGGGHTS by :mod:`siloflow.experiments.liggghts_peer`):
+
+* the paper's 7 species (r_b = 1/64 m down to 9/16 r_b, equal number fractions, ρ = 7520 kg/m³);
+* a silo of radius 16 r_b, flat bottom at z = 0, orifice 5 r_b, particles leave 10 r_b below it;
+* a linear spring-dashpot with one k_n for every pair and wall, chosen so that Δt = 1e-5 s is
+  t_c/50 of the smallest pair (t_c = π √(m_eff / 2k_n), SPEC §3: k_n = 2.11e5 N/m),
+  e_n = 0.88 for every pair (γ_n from m_eff), k_t = 2/7 k_n, γ_t = 0.1 γ_n, μ = 0.5;
+  Verlet skin 0.2 r_min = 1.76 mm;
+* beds of N = 20,000 and 100,000 particles, settled with the orifice closed
+  (:func:`settled_bed`), and the same beds 0.2 s after the orifice opened, when the flow is
+  established and particles are leaving (:func:`discharging_bed`); both are made once and
+  cached on disk because they take minutes.
+
+Two phases are timed, each from its bed (positions and velocities, no contact history, so that a
+peer code starts from exactly the same state): "settled bed" (orifice closed) and "discharge"
+(orifice open). PSPS = particle-steps per second = Σ particles × steps / wall seconds of stepping,
+compilation and set-up excluded.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import resource
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numba
+import numpy as np
+
+from ..engine import Engine
+from ..geometry import Silo
+from ..physics import Material, SpeciesTable
+from ..physics.parameters import ContactTable
+
+TIME_STEP = 1e-5             # s
+SILO_RADIUS = 16.0           # in r_b
+ORIFICE_RADIUS = 5.0         # in r_b
+DISCHARGE_START = 0.2        # s between opening the orifice and the discharge bed
+SIZES = (20_000, 100_000)
+PHASES = ("settled bed", "discharge")
+BLOCK = 20_000               # larger beds are stacks of the settled BLOCK-particle bed
+
+
+@dataclass(frozen=True, eq=False)
+class Bed:
+    """The particles a phase starts from (SI units): velocities None means at rest."""
+
+    positions: np.ndarray
+    radii: np.ndarray
+    orifice_open: bool = False
+    velocities: np.ndarray | None = None
+    angular_velocities: np.ndarray | None = None
+
+    @property
+    def n(self) -> int:
+        return len(self.radii)
+
+
+@dataclass(frozen=True)
+class BenchProblem:
+    """Species, contact law and walls of the benchmark (SI units)."""
+
+    species: SpeciesTable
+    material: Material
+    walls: Silo
+    dt: float
+
+    @classmethod
+    def standard(cls) -> BenchProblem:
+        species = SpeciesTable.paper()
+        smallest_pair_mass = species.mass.min() / 2.0
+        # t_c = π √(m_eff / 2 k_n) = 50 Δt for the lightest pair
+        k_n = smallest_pair_mass * math.pi**2 / (2.0 * (50.0 * TIME_STEP) ** 2)
+        material = Material(normal_stiffness=k_n, restitution=0.88, friction=0.5, tangential_ratio=2.0 / 7.0)
+        r_b = species.radius[0]
+        walls = Silo(cylinder_radius=SILO_RADIUS * r_b, orifice_radius=ORIFICE_RADIUS * r_b)
+        return cls(species, material, walls, TIME_STEP)
+
+    @property
+    def big_radius(self) -> float:
+        return float(self.species.radius[0])
+
+    @property
+    def skin(self) -> float:
+        """The engine's default Verlet skin, 0.2 r_min (m)."""
+        return 0.2 * float(min(self.species.radius))
+
+    @property
+    def outlet_z(self) -> float:
+        """Height below which a particle has left (the engine's default, 10 r_b under the plate)."""
+        return -10.0 * self.big_radius
+
+    @property
+    def table(self) -> ContactTable:
+        return ContactTable.build(self.species, self.material)
+
+    def silo(self, orifice_open: bool) -> Silo:
+        return Silo(cylinder_radius=self.walls.cylinder_radius, orifice_radius=self.walls.orifice_radius,
+                    orifice_open=orifice_open)
+
+    def engine(self, bed: Bed, threads: int | None = None, walls: Silo | None = None) -> Engine:
+        """An engine of this problem started from ``bed`` (walls: the silo, its orifice as the bed
+        says, unless given)."""
+        return Engine(bed.positions, radii=bed.radii, species_table=self.species, material=self.material,
+                      walls=walls or self.silo(bed.orifice_open), velocities=bed.velocities,
+                      angular_velocities=bed.angular_velocities, dt=self.dt, threads=threads)
+
+
+def default_cache() -> Path:
+    """Where settled beds are kept: $SILOFLOW_CACHE, else $XDG_CACHE_HOME/siloflow, else ~/.cache/siloflow."""
+    if os.environ.get("SILOFLOW_CACHE"):
+        return Path(os.environ["SILOFLOW_CACHE"])
+    base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
+    return base / "siloflow"
+
+
+def lattice_in_cylinder(n: int, cylinder_radius: float, big_radius: float, rng) -> np.ndarray:
+    """n centres on a jittered hexagonal lattice (spacing 2.02 r_b, layers 2.02 r_b apart)
+    filling the cylinder from the plate up."""
+    a = 2.02 * big_radius
+    reach = cylinder_radius - 1.01 * big_radius
+    k = int(reach / a) + 1
+    ii, jj = np.meshgrid(np.arange(-2 * k, 2 * k + 1), np.arange(-2 * k, 2 * k + 1))
+    x = a * (ii + 0.5 * jj)
+    y = a * (math.sqrt(3) / 2) * jj
+    inside = np.hypot(x, y) <= reach
+    layer = np.c_[x[inside], y[inside]]
+    z = 1.01 * big_radius + a * np.arange(int(math.ceil(n / len(layer))))
+    pos = np.concatenate([np.c_[layer, np.full(len(layer), zk)] for zk in z])[:n]
+    return pos + rng.uniform(-0.005, 0.005, pos.shape) * big_radius
+
+
+def settle(engine: Engine, max_time: float, ratio_wanted: float = 1e-4, log=None) -> float:
+    """Step in 0.02 s pieces until E_kin/E_pot < ratio_wanted or ``max_time`` of simulated time
+    has passed; returns the last ratio."""
+    start, t0 = time.perf_counter(), engine.time
+    ratio = math.inf
+    while engine.time - t0 < max_time - 1e-12:
+        engine.run(0.02)
+        e = engine.energy()
+        ratio = (e["kinetic_translational"] + e["kinetic_rotational"]) / e["gravitational"]
+        if log:
+            log(f"settling N={engine.n}: t = {engine.time - t0:.2f} s, E_kin/E_pot = {ratio:.1e}, "
+                f"{time.perf_counter() - start:.0f} s wall")
+        if ratio < ratio_wanted:
+            break
+    return ratio
+
+
+def _cached(path: Path, stamp: np.ndarray) -> dict | None:
+    if path.exists():
+        data = dict(np.load(path))
+        if data["stamp"].shape == stamp.shape and np.allclose(data["stamp"], stamp):
+            return data
+    return None
+
+
+def _store(path: Path, **arrays) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    partial = path.with_suffix(".partial.npz")
+    np.savez(partial, **arrays)
+    partial.replace(path)  # a reader never sees half a file
+
+
+def _stamp(seed: int, *more: float) -> np.ndarray:
+    """What a cached bed was made with: k_n, R_c, the seed (and for the discharge its start)."""
+    problem = BenchProblem.standard()
+    return np.array([problem.material.normal_stiffness, problem.walls.cylinder_radius, seed, *more])
+
+
+def settled_bed(n: int, cache: Path | None = None, seed: int = 1, threads: int | None = None, log=None) -> Bed:
+    """A settled N-particle bed of the benchmark (at rest, orifice closed), made once and cached.
+
+    N ≤ 20,000: a jittered lattice with random species settles from rest with the orifice closed
+    (E_kin/E_pot < 1e-4, at most 1.5 s). Larger N: copies of the settled 20,000-particle bed
+    (without the 0.5 % highest particles) stacked 1.5 r_b apart settle in the same way (at most
+    0.5 s). The file also records k_n and the seed; a cached bed of another problem is remade.
+    """
+    if n < 1:
+        raise ValueError(f"bench: size {n} must be a positive number of particles")
+    problem = BenchProblem.standard()
+    cache = Path(cache) if cache is not None else default_cache()
+    path = cache / "bench" / f"bed-{n}-seed{seed}.npz"
+    stamp = _stamp(seed)
+    if (data := _cached(path, stamp)) is not None:
+        return Bed(data["positions"], data["radii"])
+    rng = np.random.default_rng(seed)
+    r_b = problem.big_radius
+    if n <= BLOCK:
+        pos = lattice_in_cylinder(n, problem.walls.cylinder_radius, r_b, rng)
+        radii = rng.choice(problem.species.radii, n)
+        max_time = 1.5
+    else:
+        block = settled_bed(BLOCK, cache, seed, threads, log)
+        block_pos, block_radii = block.positions, block.radii
+        top = np.quantile(block_pos[:, 2], 0.995)
+        keep = block_pos[:, 2] <= top
+        block_pos, block_radii = block_pos[keep], block_radii[keep]
+        copies = int(math.ceil(n / len(block_pos)))
+        pos = np.concatenate([block_pos + [0.0, 0.0, k * (top + 1.5 * r_b)] for k in range(copies)])[:n]
+        radii = np.concatenate([block_radii] * copies)[:n]
+        max_time = 0.5
+    engine = problem.engine(Bed(pos, radii), threads)
+    settle(engine, max_time, log=log)
+    _store(path, positions=engine.positions, radii=engine.radii, stamp=stamp)
+    return Bed(engine.positions, engine.radii)
+
+
+def discharging_bed(n: int, cache: Path | None = None, seed: int = 1, threads: int | None = None,
+                    log=None) -> Bed:
+    """The settled bed :data:`DISCHARGE_START` = 0.2 s after the orifice opened (the particles that
+    left removed), with its velocities: the start of the "discharge" phase. Made once and cached."""
+    problem = BenchProblem.standard()
+    cache = Path(cache) if cache is not None else default_cache()
+    path = cache / "bench" / f"flow-{n}-seed{seed}.npz"
+    stamp = _stamp(seed, DISCHARGE_START)
+    if (data := _cached(path, stamp)) is None:
+        engine = problem.engine(settled_bed(n, cache, seed, threads, log), threads)
+        engine.open_orifice()
+        if log:
+            log(f"discharging N={n} for {DISCHARGE_START} s (once; cached in {path.parent})")
+        engine.run(DISCHARGE_START)
+        data = dict(positions=engine.positions, radii=engine.radii, velocities=engine.velocities,
+                    angular_velocities=engine.angular_velocities, stamp=stamp)
+        _store(path, **data)
+    return Bed(data["positions"], data["radii"], True, data["velocities"], data["angular_velocities"])
+
+
+def benchmark_beds(n: int, phases=PHASES, cache: Path | None = None, seed: int = 1, threads: int | None = None,
+                   log=None) -> dict[str, Bed]:
+    """The bed each phase starts from."""
+    make = {"settled bed": settled_bed, "discharge": discharging_bed}
+    return {phase: make[phase](n, cache, seed, threads, log) for phase in phases}
+
+
+def _kinetic(engine: Engine) -> float:
+    e = engine.energy()
+    return e["kinetic_translational"] + e["kinetic_rotational"]
+
+
+def _peak_rss_mib() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def time_steps(engine: Engine, steps: int, chunk: int) -> tuple[float, float, int, int]:
+    """Run ``steps`` steps in calls of ``chunk``; returns (PSPS, wall s, rebuilds, particles at the end).
+    Particle-steps count each call's particles as the mean of its start and end."""
+    rebuilds = engine.rebuilds
+    particle_steps = 0.0
+    start = time.perf_counter()
+    for _ in range(max(steps // chunk, 1)):
+        n = engine.n
+        engine.step(chunk)
+        particle_steps += chunk * (n + engine.n) / 2
+    wall = time.perf_counter() - start
+    return particle_steps / wall, wall, engine.rebuilds - rebuilds, engine.n
+
+
+def run_siloflow(beds: dict[str, Bed], steps: int, threads: int | None = None) -> list[dict]:
+    """Time ``steps`` steps from each phase's bed; one result row per phase (see :func:`run_bench`)."""
+    problem = BenchProblem.standard()
+    rows = []
+    for phase, bed in beds.items():
+        engine = problem.engine(bed, threads)
+        engine.step(10)  # compilation (from the on-disk cache after the first run) and the first rebuild
+        n0 = engine.n
+        contacts = 2 * len(engine.contacts().pairs) / n0
+        psps, wall, rebuilds, n_end = time_steps(engine, steps, chunk=max(steps // 10, 1))
+        rows.append(dict(code="siloflow", phase=phase, n=bed.n, psps=psps, wall_s=wall, steps=steps,
+                         rebuilds=rebuilds, particles=(n0 + n_end) / 2, particles_end=n_end,
+                         workers=engine.threads or numba.get_num_threads(), contacts_per_particle=contacts,
+                         kinetic_energy=_kinetic(engine), memory_mib=engine.memory_bytes / 2**20,
+                         peak_rss_mib=_peak_rss_mib()))
+    return rows
+
+
+def run_bench(sizes=SIZES, steps: int = 2000, threads: int | None = None, peer: str | None = None,
+              repeats: int = 1, phases=PHASES, cache: Path | None = None, workdir: Path | None = None,
+              ranks: int = 2, log=None, on_row=None) -> list[dict]:
+    """Time siloflow (and the peer) on each size: per repeat, siloflow's phases, then the peer's
+    from the same beds, so that the two codes alternate. Returns every row (also passed to ``on_row``
+    as it is measured); :func:`ratios` sums them up.
+
+    ``peer``: None or "liggghts" (:func:`siloflow.experiments.liggghts_peer.run_liggghts`, run in
+    ``workdir``/liggghts-N with ``mpirun -np ranks``). Raises PeerMissing before any timing when
+    the peer is not installed.
+    """
+    for name, value in (("steps", steps), ("repeats", repeats)):
+        if int(value) != value or value < 1:
+            raise ValueError(f"bench: {name} = {value!r} must be a positive integer")
+    bad = [p for p in phases if p not in PHASES]
+    if bad:
+        raise ValueError(f"bench: phase {bad[0]!r} is not one of {', '.join(PHASES)}")
+    if peer not in (None, "liggghts"):
+        raise ValueError(f"bench: peer {peer!r} is not known (liggghts)")
+    if peer:
+        from .liggghts_peer import find_liggghts, run_liggghts  # (it imports this module)
+        find_liggghts()
+    rows = []
+    with tempfile.TemporaryDirectory(prefix="siloflow-bench-") as scratch:
+        base = Path(workdir) if workdir is not None else Path(scratch)
+        for n in sizes:
+            beds = benchmark_beds(n, phases, cache, threads=threads, log=log)
+            for repeat in range(repeats):
+                measured = run_siloflow(beds, steps, threads)
+                if peer:
+                    measured += run_liggghts(beds, steps, base / f"liggghts-{n}", ranks)
+                for row in measured:
+                    row.update(size=n, repeat=repeat)
+                    rows.append(row)
+                    if on_row:
+                        on_row(row)
+    return rows
+
+
+def ratios(rows: list[dict]) -> list[dict]:
+    """Per size (the N asked for; a discharge bed holds a few particles less) and phase: the
+    median PSPS of each code over the repeats and siloflow / peer."""
+    out = []
+    for n in sorted({r["size"] for r in rows}):
+        for phase in PHASES:
+            sel = [r for r in rows if r["size"] == n and r["phase"] == phase]
+            median = {code: float(np.median([r["psps"] for r in sel if r["code"] == code]))
+                      for code in sorted({r["code"] for r in sel})}
+            peers = [c for c in median if c != "siloflow"]
+            if "siloflow" in median and peers:
+                out.append(dict(kind="ratio", n=n, phase=phase, siloflow_psps=median["siloflow"],
+                                peer=peers[0], peer_psps=median[peers[0]],
+                                ratio=median["siloflow"] / median[peers[0]]))
+    return out
