@@ -1,13 +1,14 @@
 """Cost per particle-step from 1e3 to 1e6 particles, and thread scaling.
 
-Beds: the N lowest particles of the settled 20,000-particle bed of benchmarks/engine.py for
+Beds: the N lowest particles of the settled 20,000-particle bed of ``siloflow bench`` for
 N ≤ 20,000; for larger N, copies of that bed side by side on one plate (pitch 2 R_c + 2 r_b,
-no cylinder), timed during their first 0.01-0.02 s, while they are still dense beds.
+no cylinder), timed during their first steps, while they are still dense beds. The contact law,
+Δt and skin are the benchmark's (siloflow.experiments.bench).
 
-    python benchmarks/scaling.py [--sizes 1000 10000 100000 1000000] [--threads 1 2] [--steps 1000]
+    python benchmarks/scaling.py [--sizes 1000 10000 100000 1000000] [--threads 2 1] [--steps 500]
 
-Prints ns per particle-step, PSPS, contacts per particle and memory per particle, and writes
-benchmarks/results/scaling.json (and scaling.png when matplotlib is installed).
+Prints ns per particle-step, PSPS, contacts and memory per particle, and writes
+benchmarks/results/scaling.json and scaling.png.
 """
 
 from __future__ import annotations
@@ -15,44 +16,62 @@ from __future__ import annotations
 import argparse
 import json
 import resource
+from pathlib import Path
 
-import numba
 import numpy as np
-from engine import DT, RESULTS, measure, problem, settled_bed
+from matplotlib.figure import Figure
 
-import siloflow as sf
+from siloflow import Silo
+from siloflow.experiments.bench import Bed, BenchProblem, settled_bed, time_steps
+
+RESULTS = Path(__file__).parent / "results"
 
 
-def bed(n):
-    pos, radii = settled_bed(20_000)
-    species, material, walls = problem()
+def bed(n, problem):
+    block = settled_bed(20_000)
+    pos, radii = block.positions, block.radii
+    walls = problem.walls
     if n <= len(pos):
         keep = np.argsort(pos[:, 2], kind="stable")[:n]
         return pos[keep], radii[keep], walls
     copies = int(np.ceil(n / len(pos)))
     side = int(np.ceil(np.sqrt(copies)))
-    pitch = 2 * walls.cylinder_radius + 2 * species.radius[0]
+    pitch = 2 * walls.cylinder_radius + 2 * problem.big_radius
     shifts = [(pitch * (k % side), pitch * (k // side), 0.0) for k in range(copies)]
     tiled = np.concatenate([pos + s for s in shifts])[:n]
-    return tiled, np.concatenate([radii] * copies)[:n], sf.Silo(cylinder_radius=None)
+    return tiled, np.concatenate([radii] * copies)[:n], Silo(cylinder_radius=None)
+
+
+def plot(rows, threads, path):
+    fig = Figure(figsize=(5.5, 3.8))
+    ax = fig.add_subplot()
+    for t in threads:
+        sel = [r for r in rows if r["threads"] == t]
+        ax.semilogx([r["n"] for r in sel], [r["ns_per_particle_step"] for r in sel], "o-", label=f"{t} thread(s)")
+    ax.set_xlabel("particles N")
+    ax.set_ylabel("wall time per particle-step (ns)")
+    ax.set_ylim(bottom=0)
+    ax.set_title("siloflow CPU engine, dense 7-species bed", fontsize=10)
+    ax.legend()
+    ax.grid(True, which="both", alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
 
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--sizes", type=int, nargs="+", default=[1_000, 10_000, 100_000, 1_000_000])
-    parser.add_argument("--threads", type=int, nargs="+", default=[1, 2])
-    parser.add_argument("--steps", type=int, default=1000)
+    parser.add_argument("--threads", type=int, nargs="+", default=[2, 1])
+    parser.add_argument("--steps", type=int, default=500)
     args = parser.parse_args(argv)
-    species, material, _ = problem()
+    problem = BenchProblem.standard()
     rows = []
     for n in args.sizes:
-        pos, radii, walls = bed(n)
+        pos, radii, walls = bed(n, problem)
         for threads in args.threads:
-            numba.set_num_threads(threads)
-            engine = sf.Engine(pos, radii=radii, species_table=species, material=material, walls=walls, dt=DT,
-                               threads=threads)
+            engine = problem.engine(Bed(pos, radii), threads, walls)
             engine.step(10)
-            psps, wall, rebuilds = measure(engine, args.steps, chunk=args.steps)
+            psps, wall, rebuilds, _ = time_steps(engine, args.steps, chunk=args.steps)
             row = dict(n=n, threads=threads, psps=psps, ns_per_particle_step=1e9 / psps, wall_s=wall,
                        rebuilds=rebuilds, contacts_per_particle=2 * len(engine.contacts().pairs) / engine.n,
                        engine_bytes_per_particle=engine.memory_bytes / n,
@@ -65,22 +84,7 @@ def main(argv=None):
             del engine
     RESULTS.mkdir(exist_ok=True)
     (RESULTS / "scaling.json").write_text(json.dumps(rows, indent=1))
-    try:
-        import matplotlib
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError:
-        return rows
-    fig, ax = plt.subplots(figsize=(5, 3.5))
-    for threads in args.threads:
-        sel = [r for r in rows if r["threads"] == threads]
-        ax.loglog([r["n"] for r in sel], [r["ns_per_particle_step"] for r in sel], "o-", label=f"{threads} thread(s)")
-    ax.set_xlabel("particles N")
-    ax.set_ylabel("wall time per particle-step (ns)")
-    ax.legend()
-    ax.grid(True, which="both", alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(RESULTS / "scaling.png", dpi=120)
+    plot(rows, args.threads, RESULTS / "scaling.png")
     return rows
 
 

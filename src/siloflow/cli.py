@@ -1,4 +1,4 @@
-"""Command line: ``siloflow run | info | config | export-vtu | cg | reproduce``."""
+"""Command line: ``siloflow run | info | config | export-vtu | cg | reproduce | bench``."""
 
 from __future__ import annotations
 
@@ -242,6 +242,62 @@ def _cmd_reproduce(args) -> int:
     return 0
 
 
+def _sizes(value: str) -> list[int]:
+    """``20000,100k,1e5`` → [20000, 100000, 100000]."""
+    out = []
+    for item in value.split(","):
+        text = item.strip().lower()
+        scale = 1000 if text.endswith("k") else 1
+        try:
+            n = float(text.removesuffix("k")) * scale
+        except ValueError:
+            n = -1
+        if n < 1 or n != int(n):
+            raise argparse.ArgumentTypeError(f"{item.strip()!r} is not a number of particles (e.g. 20000 or 100k)")
+        out.append(int(n))
+    return out
+
+
+# (heading, row key, format, width) of the bench table
+BENCH_COLUMNS = (("N", "n", "{:,}", 9), ("phase", "phase", "{}", 12), ("code", "code", "{}", 9),
+                 ("cores", "workers", "{}", 5), ("PSPS", "psps", "{:.3g}", 9), ("wall s", "wall_s", "{:.1f}", 7),
+                 ("steps", "steps", "{}", 6), ("rebuilds", "rebuilds", "{}", 8), ("left", "left", "{}", 5),
+                 ("memory MiB", "memory_mib", "{:.0f}", 10), ("B/particle", "bytes_per_particle", "{:.0f}", 10))
+
+
+def _bench_line(row: dict) -> str:
+    row = dict(row, left=row["n"] - row["particles_end"], bytes_per_particle=row["memory_mib"] * 2**20 / row["n"])
+    return "  ".join(fmt.format(row[key]).rjust(width) for _, key, fmt, width in BENCH_COLUMNS)
+
+
+def _cmd_bench(args) -> int:
+    from .experiments.bench import run_bench, ratios
+    from .experiments.liggghts_peer import PeerMissing
+
+    out = sys.stdout
+    log = (lambda line: print(line, file=sys.stderr, flush=True))
+    if not args.json:
+        print("  ".join(name.rjust(width) for name, _, _, width in BENCH_COLUMNS))
+
+    def on_row(row):
+        print(json.dumps(row) if args.json else _bench_line(row), file=out, flush=True)
+
+    try:
+        rows = run_bench(args.sizes, args.steps, args.threads, args.peer, args.repeats, cache=args.cache,
+                         workdir=args.keep, ranks=args.ranks, log=log, on_row=on_row)
+    except PeerMissing as missing:
+        print(f"siloflow: {missing}", file=sys.stderr)
+        rows = run_bench(args.sizes, args.steps, args.threads, None, args.repeats, cache=args.cache, log=log,
+                         on_row=on_row)
+    for r in ratios(rows):
+        if args.json:
+            print(json.dumps(r), flush=True)
+        else:
+            print(f"N = {r['n']:,} {r['phase']}: siloflow {r['siloflow_psps']:.3g} PSPS, {r['peer']} "
+                  f"{r['peer_psps']:.3g} PSPS, ratio {r['ratio']:.2f}", flush=True)
+    return 0
+
+
 def _threads(value: str) -> int:
     n = int(value)
     if n < 1:
@@ -315,6 +371,19 @@ def parser() -> argparse.ArgumentParser:
     rep.add_argument("--workers", type=_threads, help="LocalCluster worker processes (default: one per core)")
     rep.add_argument("--report-only", action="store_true", help="only redraw the figures and report.html")
     rep.set_defaults(func=_cmd_reproduce)
+
+    bench = sub.add_parser("bench", help="particle-steps per second on the standard silo benchmark "
+                                         "(optionally side by side with LIGGGHTS)")
+    bench.add_argument("--sizes", type=_sizes, default=[20_000, 100_000], help="particles, e.g. 20000,100k")
+    bench.add_argument("--steps", type=int, default=2000, help="timed steps per phase (default 2000)")
+    bench.add_argument("--threads", type=_threads, help="siloflow's CPU threads (default: all cores)")
+    bench.add_argument("--peer", choices=["liggghts"], help="also run the same problem in this code")
+    bench.add_argument("--ranks", type=_threads, default=2, help="MPI ranks of the peer (default 2)")
+    bench.add_argument("--repeats", type=int, default=1, help="alternate the codes this many times (median)")
+    bench.add_argument("--cache", type=Path, help="where settled beds are kept (default ~/.cache/siloflow)")
+    bench.add_argument("--keep", type=Path, help="write the peer's input, meshes and logs here")
+    bench.add_argument("--json", action="store_true", help="JSON lines instead of a table")
+    bench.set_defaults(func=_cmd_bench)
     return p
 
 
