@@ -197,6 +197,7 @@ def test_liggghts_runs_the_same_motion(bed, flow, cache, tmp_path):
 
 
 def test_cli_bench_json_and_errors(cache, capsys, monkeypatch):
+    failing = shutil.which("false")  # a "LIGGGHTS" that exits with status 1 and writes no log
     monkeypatch.setenv("SILOFLOW_CACHE", str(cache))
     assert cli.main(["bench", "--sizes", str(N), "--steps", "30", "--json"]) == 0
     lines = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
@@ -213,3 +214,7 @@ def test_cli_bench_json_and_errors(cache, capsys, monkeypatch):
         assert message in capsys.readouterr().err
     assert cli.main(["bench", "--sizes", str(N), "--steps", "0"]) == 2
     assert "steps = 0 must be a positive integer" in capsys.readouterr().err
+    monkeypatch.setattr(peer, "find_liggghts", lambda: (failing, failing))
+    assert cli.main(["bench", "--sizes", str(N), "--steps", "30", "--peer", "liggghts"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert "LIGGGHTS failed in" in err[-1] and "exit status 1" in err[-1]

@@ -30,6 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from .bench import Bed, BenchProblem
+from .silo import RunError
 
 ORIFICE_SEGMENTS = 96
 EXECUTABLES = ("liggghts", "lmp_auto", "lmp_serial")
@@ -232,9 +233,9 @@ def run_liggghts(beds: dict[str, Bed], steps: int, directory: Path, ranks: int =
             screen_text = (folder / "screen.txt").read_text(errors="replace")
             error = next((line for line in (text + screen_text).splitlines() if "ERROR" in line),
                          f"exit status {result.returncode}")
-            raise RuntimeError(f"LIGGGHTS failed in {folder}: {error.strip()}")
+            raise RunError(f"LIGGGHTS failed in {folder}: {error.strip()}")
         measured = parse_log(text, bed.n)
         if len(measured) != 1:
-            raise RuntimeError(f"LIGGGHTS log {log}: no timed run of phase {phase!r} found")
+            raise RunError(f"LIGGGHTS log {log}: no timed run of phase {phase!r} found")
         rows.append(dict(measured[0], n=bed.n))
     return rows
