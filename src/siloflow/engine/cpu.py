@@ -88,12 +88,12 @@ def _add_contact(fx, fy, fz, tx, ty, tz, ax, ay, az, f):
 
 
 @_inline
-def _stored_spring(hist_partner, hist_xi, row, count, partner):
-    """The tangential spring of ``row`` with particle id ``partner`` (0 if it has none)."""
-    for h in range(count):
-        if hist_partner[row, h] == partner:
-            return hist_xi[row, h, 0], hist_xi[row, h, 1], hist_xi[row, h, 2]
-    return 0.0, 0.0, 0.0
+def _clear_slot(hist_partner, hist_xi, i, q):
+    """History slot q of row i holds no spring: partner −1, ξ = 0."""
+    hist_partner[i, q] = -1
+    hist_xi[i, q, 0] = 0.0
+    hist_xi[i, q, 1] = 0.0
+    hist_xi[i, q, 2] = 0.0
 
 
 @_inline
@@ -229,10 +229,7 @@ def _forces_loop(pos, vel, omega, species, ids, force, torque, nbr, nbr_count, h
                         d2 = dx * dx + dy * dy + dz * dz
                         if d2 >= rs * rs:
                             if update_history:  # an open contact loses its spring
-                                hist_partner[i, q] = -1
-                                hist_xi[i, q, 0] = 0.0
-                                hist_xi[i, q, 1] = 0.0
-                                hist_xi[i, q, 2] = 0.0
+                                _clear_slot(hist_partner, hist_xi, i, q)
                             continue
                         overlap, nx, ny, nz, ax, ay, az, f = _pair(
                             dx, dy, dz, d2, ri, rj, pair_law[si, sj], vi0, vi1, vi2, wi0, wi1, wi2,
@@ -302,17 +299,15 @@ def _align_loop(ids, nbr, nbr_count, hist_partner, hist_xi, hist_count, thread_p
     for i in prange(n):
         tid = numba.get_thread_id()
         old = hist_count[i]
-        for h in range(old):
+        for h in range(old):  # the row as it was, then rewritten in place
             thread_partner[tid, h] = hist_partner[i, h]
             thread_xi[tid, h, 0] = hist_xi[i, h, 0]
             thread_xi[tid, h, 1] = hist_xi[i, h, 1]
             thread_xi[tid, h, 2] = hist_xi[i, h, 2]
+        for q in range(max(old, nbr_count[i])):  # past the new end too: no stale spring
+            _clear_slot(hist_partner, hist_xi, i, q)
         for q in range(nbr_count[i]):
             partner = ids[nbr[i, q]]
-            hist_partner[i, q] = -1
-            hist_xi[i, q, 0] = 0.0
-            hist_xi[i, q, 1] = 0.0
-            hist_xi[i, q, 2] = 0.0
             for h in range(old):
                 if thread_partner[tid, h] == partner:
                     hist_partner[i, q] = partner
@@ -320,11 +315,6 @@ def _align_loop(ids, nbr, nbr_count, hist_partner, hist_xi, hist_count, thread_p
                     hist_xi[i, q, 1] = thread_xi[tid, h, 1]
                     hist_xi[i, q, 2] = thread_xi[tid, h, 2]
                     break
-        for q in range(nbr_count[i], old):  # a shorter row: no stale spring past its end
-            hist_partner[i, q] = -1
-            hist_xi[i, q, 0] = 0.0
-            hist_xi[i, q, 1] = 0.0
-            hist_xi[i, q, 2] = 0.0
         hist_count[i] = nbr_count[i]
 
 
@@ -610,7 +600,6 @@ def fill_contacts(st, p, n, back, pair_ids, pair_force, pair_point, pair_overlap
     kp = 0
     kw = 0
     for i in range(n):
-        row = i
         own = st.ids[i]
         s = st.species[i]
         ri = p.radius[s]
@@ -626,7 +615,7 @@ def fill_contacts(st, p, n, back, pair_ids, pair_force, pair_point, pair_overlap
             d2 = dx * dx + dy * dy + dz * dz
             if d2 >= (ri + rj) ** 2:
                 continue
-            s0, s1, s2 = _stored_spring(st.hist_partner, st.hist_xi, row, st.hist_count[row], partner)
+            s0, s1, s2 = st.hist_xi[i, k, 0], st.hist_xi[i, k, 1], st.hist_xi[i, k, 2]  # aligned: slot k
             vj = _half_step_velocity(st, p, j, back)
             overlap, _, _, _, ax, ay, az, f = _pair(dx, dy, dz, d2, ri, rj, p.pair_law[s, sj],
                                            vi[0], vi[1], vi[2], vi[3], vi[4], vi[5],
@@ -649,13 +638,13 @@ def fill_contacts(st, p, n, back, pair_ids, pair_force, pair_point, pair_overlap
             if overlap <= 0.0:
                 continue
             ax, ay, az, f = _wall(p.wall_law, wall, s, ri, overlap, nx, ny, nz, vi[0], vi[1], vi[2], vi[3], vi[4],
-                                  vi[5], st.wall_xi[row, wall, 0], st.wall_xi[row, wall, 1], st.wall_xi[row, wall, 2],
+                                  vi[5], st.wall_xi[i, wall, 0], st.wall_xi[i, wall, 1], st.wall_xi[i, wall, 2],
                                   0.0, p.clamp_normal)
             wall_ids[kw, 0] = own
             wall_ids[kw, 1] = wall
             for d in range(3):
                 wall_force[kw, d] = f[d]
-                wall_spring[kw, d] = st.wall_xi[row, wall, d]
+                wall_spring[kw, d] = st.wall_xi[i, wall, d]
             wall_point[kw, 0] = st.pos[i, 0] + ax
             wall_point[kw, 1] = st.pos[i, 1] + ay
             wall_point[kw, 2] = st.pos[i, 2] + az
@@ -673,9 +662,7 @@ def _forget_loop(ids, hist_partner, hist_xi, hist_count, wall_xi, forget, n):
                     wall_xi[i, wall, d] = 0.0
         for g in range(hist_count[i]):
             if own or (hist_partner[i, g] >= 0 and forget[hist_partner[i, g]]):
-                hist_partner[i, g] = -1  # in place: the row stays aligned with the neighbour list
-                for d in range(3):
-                    hist_xi[i, g, d] = 0.0
+                _clear_slot(hist_partner, hist_xi, i, g)  # in place: the row stays aligned
 
 
 @_jit
