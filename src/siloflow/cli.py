@@ -271,24 +271,21 @@ def _bench_line(row: dict) -> str:
 
 
 def _cmd_bench(args) -> int:
-    from .experiments.bench import run_bench, ratios
-    from .experiments.liggghts_peer import PeerMissing
+    from .experiments.bench import ratios, run_bench
+    from .experiments.liggghts_peer import PeerMissing, find_liggghts
 
-    out = sys.stdout
-    log = (lambda line: print(line, file=sys.stderr, flush=True))
+    peer = args.peer
+    if peer:
+        try:
+            find_liggghts()
+        except PeerMissing as missing:
+            print(f"siloflow: {missing}", file=sys.stderr)
+            peer = None
     if not args.json:
         print("  ".join(name.rjust(width) for name, _, _, width in BENCH_COLUMNS))
-
-    def on_row(row):
-        print(json.dumps(row) if args.json else _bench_line(row), file=out, flush=True)
-
-    try:
-        rows = run_bench(args.sizes, args.steps, args.threads, args.peer, args.repeats, cache=args.cache,
-                         workdir=args.keep, ranks=args.ranks, log=log, on_row=on_row)
-    except PeerMissing as missing:
-        print(f"siloflow: {missing}", file=sys.stderr)
-        rows = run_bench(args.sizes, args.steps, args.threads, None, args.repeats, cache=args.cache, log=log,
-                         on_row=on_row)
+    rows = run_bench(args.sizes, args.steps, args.threads, peer, args.repeats, cache=args.cache, workdir=args.keep,
+                     ranks=args.ranks, log=lambda line: print(line, file=sys.stderr, flush=True),
+                     on_row=lambda row: print(json.dumps(row) if args.json else _bench_line(row), flush=True))
     for r in ratios(rows):
         if args.json:
             print(json.dumps(r), flush=True)

@@ -21,6 +21,7 @@ compilation and set-up excluded.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 import resource
@@ -78,7 +79,8 @@ class BenchProblem:
         k_n = smallest_pair_mass * math.pi**2 / (2.0 * (50.0 * TIME_STEP) ** 2)
         material = Material(normal_stiffness=k_n, restitution=0.88, friction=0.5, tangential_ratio=2.0 / 7.0)
         r_b = species.radius[0]
-        walls = Silo(cylinder_radius=SILO_RADIUS * r_b, orifice_radius=ORIFICE_RADIUS * r_b)
+        walls = Silo(cylinder_radius=SILO_RADIUS * r_b, orifice_radius=ORIFICE_RADIUS * r_b,
+                     outlet_z=-10.0 * r_b)
         return cls(species, material, walls, TIME_STEP)
 
     @property
@@ -87,28 +89,27 @@ class BenchProblem:
 
     @property
     def skin(self) -> float:
-        """The engine's default Verlet skin, 0.2 r_min (m)."""
+        """The Verlet skin both codes use, 0.2 r_min (m)."""
         return 0.2 * float(min(self.species.radius))
 
     @property
     def outlet_z(self) -> float:
-        """Height below which a particle has left (the engine's default, 10 r_b under the plate)."""
-        return -10.0 * self.big_radius
+        """Height below which a particle has left, 10 r_b under the plate (m)."""
+        return self.walls.outlet_z
 
     @property
     def table(self) -> ContactTable:
         return ContactTable.build(self.species, self.material)
 
     def silo(self, orifice_open: bool) -> Silo:
-        return Silo(cylinder_radius=self.walls.cylinder_radius, orifice_radius=self.walls.orifice_radius,
-                    orifice_open=orifice_open)
+        return dataclasses.replace(self.walls, orifice_open=orifice_open)
 
     def engine(self, bed: Bed, threads: int | None = None, walls: Silo | None = None) -> Engine:
         """An engine of this problem started from ``bed`` (walls: the silo, its orifice as the bed
         says, unless given)."""
         return Engine(bed.positions, radii=bed.radii, species_table=self.species, material=self.material,
                       walls=walls or self.silo(bed.orifice_open), velocities=bed.velocities,
-                      angular_velocities=bed.angular_velocities, dt=self.dt, threads=threads)
+                      angular_velocities=bed.angular_velocities, dt=self.dt, skin=self.skin, threads=threads)
 
 
 def default_cache() -> Path:

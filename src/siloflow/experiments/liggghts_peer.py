@@ -62,23 +62,23 @@ def _facet(a, b, c) -> str:
 def plate_stl(half_side: float, orifice_radius: float, segments: int = ORIFICE_SEGMENTS) -> str:
     """ASCII STL of the plate z = 0 (normal +z): a square of half side ``half_side`` with a hole of
     radius ``orifice_radius`` (a regular polygon of ``segments`` edges, vertices on the circle)."""
+    def ray(t, reach):  # the point at angle t: on the circle of radius reach, or on the square
+        c, s = math.cos(t), math.sin(t)
+        scale = reach if reach else half_side / max(abs(c), abs(s))
+        return (scale * c, scale * s, 0.0)
+
+    corners = [(x * half_side, y * half_side, 0.0) for x, y in ((1, 1), (-1, 1), (-1, -1), (1, -1))]
     out = ["solid plate\n"]
     for k in range(segments):
         t0, t1 = 2 * math.pi * k / segments, 2 * math.pi * (k + 1) / segments
-        inner0 = (orifice_radius * math.cos(t0), orifice_radius * math.sin(t0), 0.0)
-        inner1 = (orifice_radius * math.cos(t1), orifice_radius * math.sin(t1), 0.0)
-        # the outer ring: the square's boundary point along each ray
-        outer0 = tuple(half_side * x / max(abs(math.cos(t0)), abs(math.sin(t0))) for x in (math.cos(t0), math.sin(t0)))
-        outer1 = tuple(half_side * x / max(abs(math.cos(t1)), abs(math.sin(t1))) for x in (math.cos(t1), math.sin(t1)))
-        outer0, outer1 = (*outer0, 0.0), (*outer1, 0.0)
+        inner0, inner1 = ray(t0, orifice_radius), ray(t1, orifice_radius)
+        outer0, outer1 = ray(t0, 0.0), ray(t1, 0.0)
         out.append(_facet(inner0, outer0, outer1))
         out.append(_facet(inner0, outer1, inner1))
-        # the square's corners lie between rays: fill the triangle to the corner
-        for corner in ((half_side, half_side), (-half_side, half_side), (-half_side, -half_side),
-                       (half_side, -half_side)):
+        for corner in corners:  # a corner between two rays: fill the triangle to it
             angle = math.atan2(corner[1], corner[0]) % (2 * math.pi)
             if t0 + 1e-9 < angle < t1 - 1e-9:  # not when a ray ends in the corner
-                out.append(_facet(outer0, (*corner, 0.0), outer1))
+                out.append(_facet(outer0, corner, outer1))
     out.append("endsolid plate\n")
     return "".join(out)
 
