@@ -13,7 +13,7 @@ from pathlib import Path
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
-from . import __version__
+from . import DEVICES, __version__
 from .experiments import PRESETS, CheckpointError, ConfigError, RunError, SiloRun, load_config, run_directory_info
 from .io import is_liggghts_dump, list_snapshots, nearest_snapshot, read_snapshot, snapshot_to_vtu
 
@@ -99,14 +99,15 @@ def _cmd_run(args) -> int:
             raise RunError("--resume needs the run directory (--resume DIR or --out DIR --resume)")
         if args.config is not None or args.preset is not None:
             raise RunError("--resume continues a run with its own config.toml; do not pass CONFIG or --preset")
-        run = SiloRun.resume(directory, threads=args.threads, reporter=reporter)
+        run = SiloRun.resume(directory, threads=args.threads, reporter=reporter, device=args.device)
     else:
         if args.out is None:
             raise RunError("--out DIR is required (the run directory)")
         if args.config is None and args.preset is None:
             raise RunError("give a CONFIG file or --preset NAME (one of " + ", ".join(PRESETS) + ")")
         config = load_config(args.config, args.preset)
-        run = SiloRun.create(config, args.out, force=args.force, threads=args.threads, reporter=reporter)
+        run = SiloRun.create(config, args.out, force=args.force, threads=args.threads, reporter=reporter,
+                             device=args.device)
     summary = run.run()
     print(f"results in {run.directory}: flow.csv, summary.json, snapshots.h5 "
           f"({summary['steps']} steps, {summary['wall_time']:.1f} s of stepping)")
@@ -259,14 +260,15 @@ def _sizes(value: str) -> list[int]:
 
 
 # (heading, row key, format, width) of the bench table
-BENCH_COLUMNS = (("N", "n", "{:,}", 9), ("phase", "phase", "{}", 12), ("code", "code", "{}", 9),
+BENCH_COLUMNS = (("N", "n", "{:,}", 9), ("phase", "phase", "{}", 12), ("code", "code", "{}", 12),
                  ("cores", "workers", "{}", 5), ("PSPS", "psps", "{:.3g}", 9), ("wall s", "wall_s", "{:.1f}", 7),
                  ("steps", "steps", "{}", 6), ("rebuilds", "rebuilds", "{}", 8), ("left", "left", "{}", 5),
                  ("memory MiB", "memory_mib", "{:.0f}", 10), ("B/particle", "bytes_per_particle", "{:.0f}", 10))
 
 
 def _bench_line(row: dict) -> str:
-    row = dict(row, left=row["n"] - row["particles_end"], bytes_per_particle=row["memory_mib"] * 2**20 / row["n"])
+    row = dict(row, left=row["n"] - row["particles_end"], bytes_per_particle=row["memory_mib"] * 2**20 / row["n"],
+               code=row["code"] + ("-gpu" if row.get("device") == "gpu" else ""))
     return "  ".join(fmt.format(row[key]).rjust(width) for _, key, fmt, width in BENCH_COLUMNS)
 
 
@@ -284,7 +286,7 @@ def _cmd_bench(args) -> int:
     if not args.json:
         print("  ".join(name.rjust(width) for name, _, _, width in BENCH_COLUMNS))
     rows = run_bench(args.sizes, args.steps, args.threads, peer, args.repeats, cache=args.cache, workdir=args.keep,
-                     ranks=args.ranks, log=lambda line: print(line, file=sys.stderr, flush=True),
+                     ranks=args.ranks, device=args.device, log=lambda line: print(line, file=sys.stderr, flush=True),
                      on_row=lambda row: print(json.dumps(row) if args.json else _bench_line(row), flush=True))
     for r in ratios(rows):
         if args.json:
@@ -313,6 +315,8 @@ def parser() -> argparse.ArgumentParser:
     run.add_argument("--out", type=Path, help="run directory")
     run.add_argument("--resume", nargs="?", const=True, metavar="DIR", help="continue the run in DIR (or --out)")
     run.add_argument("--threads", type=_threads, help="CPU threads (default: all cores)")
+    run.add_argument("--device", choices=DEVICES, help="cpu, gpu or auto (default: numerics.device of the config, "
+                                                       "cpu); a run may resume on the other device")
     run.add_argument("--force", action="store_true", help="overwrite an existing run in --out")
     run.add_argument("--plain", action="store_true", help="plain log lines instead of a progress bar")
     run.set_defaults(func=_cmd_run)
@@ -374,6 +378,7 @@ def parser() -> argparse.ArgumentParser:
     bench.add_argument("--sizes", type=_sizes, default=[20_000, 100_000], help="particles, e.g. 20000,100k")
     bench.add_argument("--steps", type=int, default=2000, help="timed steps per phase (default 2000)")
     bench.add_argument("--threads", type=_threads, help="siloflow's CPU threads (default: all cores)")
+    bench.add_argument("--device", choices=DEVICES, default="cpu", help="where siloflow runs (default cpu)")
     bench.add_argument("--peer", choices=["liggghts"], help="also run the same problem in this code")
     bench.add_argument("--ranks", type=_threads, default=2, help="MPI ranks of the peer (default 2)")
     bench.add_argument("--repeats", type=int, default=1, help="alternate the codes this many times (median)")

@@ -1,5 +1,5 @@
 """The DEM engine: state arrays, neighbour search, contact history and the time step."""
 
-from .engine import GRAVITY, Contacts, Engine, EngineState
+from .engine import DEVICES, GRAVITY, Contacts, Engine, EngineState, resolve_device
 
-__all__ = ["Engine", "EngineState", "Contacts", "GRAVITY"]
+__all__ = ["Engine", "EngineState", "Contacts", "GRAVITY", "DEVICES", "resolve_device"]

@@ -17,6 +17,29 @@ from . import cpu
 from .state import Arrays, Params, allocate, grow_neighbours, memory_bytes
 
 GRAVITY = (0.0, 0.0, -10.0)  # m/s^2, the paper's g along −z
+DEVICES = ("cpu", "gpu", "auto")
+# The per-particle arrays a reader may fetch from the GPU (names of state.Arrays fields).
+PARTICLE_ARRAYS = ("pos", "vel", "omega", "quat", "force", "torque", "species", "wall_xi")
+
+
+def resolve_device(device: str) -> str:
+    """"cpu" or "gpu" for a ``device`` setting: "gpu" needs numba-cuda and a visible CUDA GPU,
+    "auto" takes the GPU when there is one."""
+    if device not in DEVICES:
+        raise ValueError(f"device = {device!r} must be one of {', '.join(map(repr, DEVICES))}")
+    if device == "cpu":
+        return "cpu"
+    try:
+        from . import gpu
+    except ImportError as error:
+        ok, why = False, f"numba-cuda is not installed (pip install 'siloflow[cuda]'): {error}"
+    else:
+        ok, why = gpu.available()
+    if ok:
+        return "gpu"
+    if device == "auto":
+        return "cpu"
+    raise ValueError(f"device = 'gpu': {why}")
 
 
 @dataclass(frozen=True, eq=False)
@@ -117,17 +140,24 @@ class Engine:
     threads             Numba threads (default: all cores).
     force_dt            allow dt > t_c/5.
     neighbour_capacity  initial neighbour slots per particle (each with its contact-spring slot);
-                        grows by itself when a particle needs more.
+                        grows by itself when a particle needs more. The GPU's rows list every
+                        neighbour (not only the higher ids) and start with twice as many.
     ids                 (N,) distinct non-negative particle ids; default 0 … N−1 in the order given.
+    device              "cpu" (default), "gpu" (numba-cuda; the state stays on the GPU and only
+                        what is read comes back) or "auto" (the GPU when one is visible).
 
-    Every array read from the engine is in ascending id order.
+    Every array read from the engine is in ascending id order. The CPU and GPU backends compile
+    the same contact law (:mod:`siloflow.physics.contact`) and agree to rounding; on either device
+    a run is deterministic.
     """
 
     def __init__(self, positions, *, species=None, radii=None, species_table: SpeciesTable | None = None,
                  material: Material = Material(), walls: Silo | None = None, velocities=None,
                  angular_velocities=None, orientations=None, dt: float | None = None, skin: float | None = None,
                  gravity=GRAVITY, threads: int | None = None, force_dt: bool = False,
-                 neighbour_capacity: int = 16, ids=None):
+                 neighbour_capacity: int = 16, ids=None, device: str = "cpu"):
+        self.device = resolve_device(device)
+        self._gpu = None
         pos = np.asarray(positions, dtype=np.float64)
         if pos.ndim != 2 or pos.shape[1] != 3 or pos.shape[0] == 0:
             raise ValueError(f"positions: shape {pos.shape} should be (N, 3) with N >= 1")
@@ -206,12 +236,53 @@ class Engine:
         a.ids[:] = ids
         a.slot_of[ids] = np.arange(n, dtype=np.int32)
         self._n = n
+        self._alive = a.slot_of >= 0  # by id (the GPU's slots live on the device)
+        self._species_of_id = np.full(a.slot_of.size, -1, np.int64)
+        self._species_of_id[ids] = species
+        self._fresh, self._host_contacts_fresh = set(), True
         self.steps = 0
         self.rebuilds = 0
         self.removed_mass = 0.0
         self.removed_count = 0
-        self._rebuild()
+        if self.device == "gpu":
+            self._attach_gpu(np.zeros((0, 2), np.int64), np.zeros((0, 3)), 2 * int(neighbour_capacity))
+        else:
+            self._rebuild()
         self._forces(update_history=False)
+
+    def _attach_gpu(self, spring_pairs, springs, neighbour_capacity: int):
+        """Move the run to the GPU: the host arrays (particles, wall springs) and the given springs
+        go to the device, where the list is built; from now on the device holds the state."""
+        from . import gpu
+        self.device = "gpu"
+        self._gpu = gpu.GpuState(self._arrays, self._n, self._params, spring_pairs, springs, neighbour_capacity)
+        self.rebuilds += 1
+        self._stale()
+
+    def _stale(self):
+        """The device state changed: the host copy must be fetched again before it is read."""
+        self._fresh, self._host_contacts_fresh = set(), False
+
+    def _host(self, *names) -> Arrays:
+        """The host arrays, with ``ids`` and the named particle arrays as they are now (fetched
+        from the GPU, in its slot order, if they changed since they were last fetched)."""
+        if self._gpu is not None:
+            missing = [name for name in ("ids", *names) if name not in self._fresh]
+            if missing:
+                self._gpu.download(self._arrays, missing)
+                self._fresh.update(missing)
+        return self._arrays
+
+    def _host_with_contacts(self) -> Arrays:
+        """The host arrays with a neighbour list and the springs aligned to it (from the GPU: all
+        particle arrays and the springs are fetched and the list is built on the host)."""
+        if not self._host_contacts_fresh:
+            self._host(*PARTICLE_ARRAYS)
+            pairs, springs = self._gpu.springs()
+            self._rebuild_host()
+            self._load_springs(pairs, springs)
+            self._host_contacts_fresh = True
+        return self._arrays
 
     # ----------------------------------------------------------------- configuration
     def _set_walls(self, walls: Silo):
@@ -225,6 +296,8 @@ class Engine:
         self._params = Params(**self._base_params, has_cylinder=walls.cylinder_radius is not None,
                               cylinder_radius=walls.cylinder_radius or 0.0, has_plate=bool(walls.plate),
                               orifice_radius=float(walls.effective_orifice_radius), outlet_z=float(outlet))
+        if getattr(self, "_gpu", None) is not None:
+            self._gpu.set_walls(self._params)
 
     def open_orifice(self):
         """Open the hole in the bottom plate (takes effect at the next step)."""
@@ -254,16 +327,36 @@ class Engine:
 
     def _rebuild(self):
         """Rebuild the neighbour list, growing its rows until every particle's neighbours fit."""
+        if self._gpu is not None:
+            self.rebuilds += self._gpu.rebuild()
+            self._stale()
+        else:
+            self.rebuilds += self._rebuild_host()
+
+    def _rebuild_host(self) -> int:
+        """The CPU's sort and list (the GPU engine's host copy uses it to read contacts). Returns
+        the attempts."""
+        attempts = 0
         while True:
             most = cpu.rebuild(self._arrays, self._params, self._n)
-            self.rebuilds += 1
+            attempts += 1
             if most <= self._arrays.nbr.shape[1]:
-                return
+                return attempts
             self._arrays = grow_neighbours(self._arrays, int(most * 1.25) + 2)
 
     def _forces(self, update_history: bool):
         self._forces_from_half_step = update_history
-        cpu.compute_forces(self._arrays, self._params, self._n, update_history, numba.get_num_threads())
+        if self._gpu is not None:
+            self._gpu.compute_forces(update_history)
+            self._stale()
+        else:
+            cpu.compute_forces(self._arrays, self._params, self._n, update_history, numba.get_num_threads())
+
+    def _half_kick(self):
+        if self._gpu is not None:
+            self._gpu.half_kick()
+        else:
+            cpu.half_kick(self._arrays, self._params, self._n)
 
     def step(self, n_steps: int = 1, on_outlet=None) -> None:
         """Advance ``n_steps`` time steps.
@@ -277,13 +370,20 @@ class Engine:
         self._threads()
         remaining = int(n_steps)
         while remaining > 0 and self._n > 0:
-            status, done, rebuilds = cpu.advance(self._arrays, self._params, self._n, remaining,
-                                                 numba.get_num_threads())
+            if self._gpu is not None:
+                status, done, rebuilds = self._gpu.advance(remaining)
+                self._stale()
+            else:
+                status, done, rebuilds = cpu.advance(self._arrays, self._params, self._n, remaining,
+                                                     numba.get_num_threads())
             self.rebuilds += rebuilds
             if status == cpu.NEIGHBOUR_OVERFLOW:  # finish the step after growing the list
-                self._rebuild()
+                if self._gpu is not None:
+                    self.rebuilds += self._gpu.grow_and_rebuild()
+                else:
+                    self._rebuild()
                 self._forces(update_history=True)
-                cpu.half_kick(self._arrays, self._params, self._n)
+                self._half_kick()
                 done += 1
             if done:
                 self._forces_from_half_step = True
@@ -306,19 +406,24 @@ class Engine:
         self.step(int(round(duration / self.dt)), on_outlet=on_outlet)
 
     def _below_outlet(self) -> np.ndarray:
+        if self._gpu is not None:
+            return self._gpu.below_outlet()
         a = self._arrays
         return np.sort(a.ids[: self._n][a.pos[: self._n, 2] < self._params.outlet_z])
 
     # ----------------------------------------------------------------- editing
-    def _slots_of(self, ids) -> np.ndarray:
+    def _checked_ids(self, ids) -> np.ndarray:
+        """The distinct ids, sorted, each of a particle in the engine."""
         ids = np.unique(np.asarray(ids, dtype=np.int64))
-        slot_of = self._arrays.slot_of
-        bad = ids[(ids < 0) | (ids >= slot_of.size)]
+        bad = ids[(ids < 0) | (ids >= self._alive.size)]
         if bad.size == 0:
-            bad = ids[slot_of[ids] < 0]
+            bad = ids[~self._alive[ids]]
         if bad.size:
             raise ValueError(f"particle id {int(bad[0])} is not in the engine")
-        return slot_of[ids]
+        return ids
+
+    def _slots_of(self, ids) -> np.ndarray:
+        return self._arrays.slot_of[self._checked_ids(ids)]
 
     def _forget(self, slots):
         forget = np.zeros(self._arrays.slot_of.shape[0], np.bool_)
@@ -327,6 +432,16 @@ class Engine:
 
     def remove(self, ids) -> None:
         """Take particles out (their contacts are forgotten on both sides)."""
+        if self._gpu is not None:
+            ids = self._checked_ids(ids)
+            if ids.size:
+                self.removed_mass += float(self.species_table.mass[self._species_of_id[ids]].sum())
+                self.removed_count += ids.size
+                self._alive[ids] = False
+                self.rebuilds += self._gpu.remove(ids)
+                self._n -= ids.size
+                self._stale()
+            return
         slots = self._slots_of(ids)
         if slots.size == 0:
             return
@@ -339,6 +454,7 @@ class Engine:
         a.order[: self._n] = np.r_[np.flatnonzero(keep), slots]  # the removed go last, then are cut off
         cpu.permute(a, self._n)
         a.slot_of[a.ids[self._n - slots.size: self._n]] = -1
+        self._alive[a.ids[self._n - slots.size: self._n]] = False
         self._n = int(keep.sum())
         if self._n:
             self._rebuild()
@@ -348,13 +464,18 @@ class Engine:
 
         Their force is reset to gravity alone until the next step computes it.
         """
-        slots = self._slots_of(ids)
-        if slots.size != np.asarray(ids).size:  # _slots_of keeps each id once
+        checked = self._checked_ids(ids)
+        if checked.size != np.asarray(ids).size:
             raise ValueError("relocate: ids must be distinct")
         order = np.argsort(np.asarray(ids))
-        pos = _as_vectors("positions", np.asarray(positions, dtype=float).reshape(-1, 3)[order], slots.size, 3)
+        pos = _as_vectors("positions", np.asarray(positions, dtype=float).reshape(-1, 3)[order], checked.size, 3)
         vel = _as_vectors("velocities", None if velocities is None
-                          else np.asarray(velocities, dtype=float).reshape(-1, 3)[order], slots.size, 3)
+                          else np.asarray(velocities, dtype=float).reshape(-1, 3)[order], checked.size, 3)
+        if self._gpu is not None:
+            self.rebuilds += self._gpu.relocate(checked, pos, vel)
+            self._stale()
+            return
+        slots = self._arrays.slot_of[checked]
         a = self._arrays
         self._forget(slots)
         a.pos[slots] = pos
@@ -371,14 +492,19 @@ class Engine:
         Contacts are kept where the particles still touch. Forces are re-evaluated at once with
         the new radii and masses (springs are not advanced), as at set-up.
         """
-        slots = self._slots_of(ids)
+        checked = self._checked_ids(ids)
         species = np.asarray(species).reshape(-1)
-        if species.shape != slots.shape or not np.issubdtype(species.dtype, np.integer):
-            raise ValueError(f"species: {slots.size} integer indices are needed, one per distinct id")
+        if species.shape != checked.shape or not np.issubdtype(species.dtype, np.integer):
+            raise ValueError(f"species: {checked.size} integer indices are needed, one per distinct id")
         bad = species[(species < 0) | (species >= self.species_table.count)]
         if bad.size:
             raise ValueError(f"species: index {int(bad[0])} is not in the table of {self.species_table.count} species")
-        self._arrays.species[slots] = species[np.argsort(np.asarray(ids).reshape(-1))]  # slots are in id order
+        species = species[np.argsort(np.asarray(ids).reshape(-1))]  # in the order of the sorted ids
+        self._species_of_id[checked] = species
+        if self._gpu is not None:
+            self._gpu.set_species(checked, species)
+        else:
+            self._arrays.species[self._arrays.slot_of[checked]] = species
         self._rebuild()
         self._forces(update_history=False)
 
@@ -391,28 +517,38 @@ class Engine:
         state sum every force in the same order and stay bitwise identical.
         """
         a, n = self._arrays, self._n
-        a.order[:n] = np.argsort(a.ids[:n], kind="stable")
-        cpu.permute(a, n)
-        self._rebuild()
-        filled = a.hist_partner[:n] >= 0
-        pairs = np.stack([np.repeat(a.ids[:n], filled.sum(axis=1)), a.hist_partner[:n][filled]],
-                         axis=1).astype(np.int64)
-        order = np.lexsort((pairs[:, 1], pairs[:, 0]))
+        if self._gpu is not None:
+            # The GPU's sort (by cell, then id) and list depend on positions and ids only.
+            self._rebuild()
+            pairs, springs = self._gpu.springs()
+            capacity = -(-self._gpu.neighbour_capacity // 2)  # as half-list slots, the CPU's measure
+        else:
+            a.order[:n] = np.argsort(a.ids[:n], kind="stable")
+            cpu.permute(a, n)
+            self._rebuild()
+            filled = a.hist_partner[:n] >= 0
+            pairs = np.stack([np.repeat(a.ids[:n], filled.sum(axis=1)), a.hist_partner[:n][filled]],
+                             axis=1).astype(np.int64)
+            order = np.lexsort((pairs[:, 1], pairs[:, 0]))
+            pairs, springs = pairs[order], a.hist_xi[:n][filled][order]
+            capacity = a.nbr.shape[1]
         return EngineState(
             ids=self.ids, species=self.species, positions=self.positions, velocities=self.velocities,
             angular_velocities=self.angular_velocities, orientations=self.orientations, forces=self.forces,
-            torques=self.torques, spring_pairs=pairs[order], springs=a.hist_xi[:n][filled][order],
-            wall_springs=self._by_id(a.wall_xi), steps=self.steps, dt=self.dt,
-            orifice_open=self.walls.orifice_open, removed_mass=self.removed_mass, removed_count=self.removed_count,
-            forces_from_half_step=self._forces_from_half_step, neighbour_capacity=a.nbr.shape[1],
-            history_capacity=a.nbr.shape[1])
+            torques=self.torques, spring_pairs=pairs, springs=springs, wall_springs=self._by_id("wall_xi"),
+            steps=self.steps, dt=self.dt, orifice_open=self.walls.orifice_open, removed_mass=self.removed_mass,
+            removed_count=self.removed_count, forces_from_half_step=self._forces_from_half_step,
+            neighbour_capacity=capacity, history_capacity=capacity)
 
     @classmethod
     def from_state(cls, state: EngineState, *, species_table: SpeciesTable, material: Material = Material(),
                    walls: Silo | None = None, gravity=GRAVITY, threads: int | None = None,
-                   skin: float | None = None) -> Engine:
+                   skin: float | None = None, device: str = "cpu") -> Engine:
         """An engine that continues ``state`` exactly (same species table, material, walls and
-        gravity as the run that made it; the orifice is as it was then)."""
+        gravity as the run that made it; the orifice is as it was then), on either device: a
+        state written by the CPU backend continues on the GPU and the other way round (to
+        rounding: the two sum the contact forces in different orders)."""
+        device = resolve_device(device)
         walls = dataclasses.replace(walls if walls is not None else Silo.none(), orifice_open=state.orifice_open)
         engine = cls(state.positions, species=state.species, species_table=species_table, material=material,
                      walls=walls, velocities=state.velocities, angular_velocities=state.angular_velocities,
@@ -426,25 +562,35 @@ class Engine:
         a.torque[slots] = state.torques
         a.wall_xi[slots] = state.wall_springs
         pairs = np.asarray(state.spring_pairs, dtype=np.int64).reshape(-1, 2)
-        rows = a.slot_of[pairs[:, 0]]
-        order = np.argsort(rows, kind="stable")
-        rows = rows[order]
-        counts = np.bincount(rows, minlength=n)
-        if counts.max(initial=0) > a.nbr.shape[1]:  # only for a state not made by Engine.state()
-            a = engine._arrays = grow_neighbours(a, int(counts.max()))
-            engine._rebuild()
-        column = np.arange(rows.size) - np.repeat(np.cumsum(counts) - counts, counts)
-        a.hist_partner[:n] = -1
-        a.hist_xi[:n] = 0.0
-        a.hist_partner[rows, column] = pairs[order, 1]
-        a.hist_xi[rows, column] = np.asarray(state.springs)[order]
-        a.hist_count[:n] = counts
-        cpu.align_history(a, n)  # packed rows → one slot per neighbour
+        springs = np.asarray(state.springs, dtype=np.float64).reshape(-1, 3)
+        engine._load_springs(pairs, springs)
         engine.steps = int(state.steps)
         engine.removed_mass = float(state.removed_mass)
         engine.removed_count = int(state.removed_count)
         engine._forces_from_half_step = bool(state.forces_from_half_step)
+        if device == "gpu":
+            engine._attach_gpu(pairs, springs, 2 * int(state.neighbour_capacity))
         return engine
+
+    def _load_springs(self, pairs: np.ndarray, springs: np.ndarray):
+        """Put springs given once per pair (ids i < j, ξ as i sees it) in the host rows, aligned
+        with the host neighbour list."""
+        a, n = self._arrays, self._n
+        most = np.bincount(a.slot_of[pairs[:, 0]], minlength=n).max(initial=0)
+        if most > a.nbr.shape[1]:  # only for a state not made by Engine.state()
+            a = self._arrays = grow_neighbours(a, int(most))
+            self._rebuild_host()
+        rows = a.slot_of[pairs[:, 0]]
+        order = np.argsort(rows, kind="stable")
+        rows = rows[order]
+        counts = np.bincount(rows, minlength=n)
+        column = np.arange(rows.size) - np.repeat(np.cumsum(counts) - counts, counts)
+        a.hist_partner[:n] = -1
+        a.hist_xi[:n] = 0.0
+        a.hist_partner[rows, column] = pairs[order, 1]
+        a.hist_xi[rows, column] = springs[order]
+        a.hist_count[:n] = counts
+        cpu.align_history(a, n)  # packed rows → one slot per neighbour
 
     # ----------------------------------------------------------------- reading
     @property
@@ -452,42 +598,43 @@ class Engine:
         """Number of particles in the engine."""
         return self._n
 
-    def _by_id(self, a):
-        order = np.argsort(self._arrays.ids[: self._n], kind="stable")
-        return a[: self._n][order].copy()
+    def _by_id(self, name: str) -> np.ndarray:
+        a = self._host(name)
+        order = np.argsort(a.ids[: self._n], kind="stable")
+        return getattr(a, name)[: self._n][order].copy()
 
     @property
     def ids(self) -> np.ndarray:
-        return np.sort(self._arrays.ids[: self._n])
+        return np.flatnonzero(self._alive)
 
     @property
     def positions(self) -> np.ndarray:
-        return self._by_id(self._arrays.pos)
+        return self._by_id("pos")
 
     @property
     def velocities(self) -> np.ndarray:
-        return self._by_id(self._arrays.vel)
+        return self._by_id("vel")
 
     @property
     def angular_velocities(self) -> np.ndarray:
-        return self._by_id(self._arrays.omega)
+        return self._by_id("omega")
 
     @property
     def orientations(self) -> np.ndarray:
-        return self._by_id(self._arrays.quat)
+        return self._by_id("quat")
 
     @property
     def forces(self) -> np.ndarray:
         """Total force on each particle at the last evaluation, gravity included (N)."""
-        return self._by_id(self._arrays.force)
+        return self._by_id("force")
 
     @property
     def torques(self) -> np.ndarray:
-        return self._by_id(self._arrays.torque)
+        return self._by_id("torque")
 
     @property
     def species(self) -> np.ndarray:
-        return self._by_id(self._arrays.species)
+        return self._by_id("species")
 
     @property
     def radii(self) -> np.ndarray:
@@ -499,7 +646,7 @@ class Engine:
 
     def contacts(self) -> Contacts:
         """Every contact at the last force evaluation (see :class:`Contacts`)."""
-        a, p = self._arrays, self._params
+        a, p = self._host_with_contacts(), self._params
         n_pairs, n_walls = cpu.count_contacts(a, p, self._n)
         def table(rows):
             return (np.zeros((rows, 2), np.int64), np.zeros((rows, 3)), np.zeros((rows, 3)), np.zeros(rows),
@@ -535,12 +682,15 @@ class Engine:
 
     @property
     def memory_bytes(self) -> int:
-        """Bytes held by the engine's arrays."""
-        return memory_bytes(self._arrays)
+        """Bytes held by the engine's arrays (on the GPU: its device arrays)."""
+        return self._gpu.memory_bytes if self._gpu is not None else memory_bytes(self._arrays)
 
     @property
     def capacities(self) -> dict[str, int]:
-        """Slots per particle of the neighbour list (each with its contact-spring slot)."""
+        """Slots per particle of the neighbour list (each with its contact-spring slot; on the GPU
+        a row lists every neighbour, on the CPU only those of higher id)."""
+        if self._gpu is not None:
+            return {"neighbours": self._gpu.neighbour_capacity}
         return {"neighbours": self._arrays.nbr.shape[1]}
 
 

@@ -33,7 +33,7 @@ from pathlib import Path
 import numba
 import numpy as np
 
-from ..engine import Engine
+from ..engine import Engine, resolve_device
 from ..geometry import Silo
 from ..physics import Material, SpeciesTable
 from ..physics.parameters import ContactTable
@@ -104,12 +104,13 @@ class BenchProblem:
     def silo(self, orifice_open: bool) -> Silo:
         return dataclasses.replace(self.walls, orifice_open=orifice_open)
 
-    def engine(self, bed: Bed, threads: int | None = None, walls: Silo | None = None) -> Engine:
+    def engine(self, bed: Bed, threads: int | None = None, walls: Silo | None = None, device: str = "cpu") -> Engine:
         """An engine of this problem started from ``bed`` (walls: the silo, its orifice as the bed
-        says, unless given)."""
+        says, unless given) on ``device``."""
         return Engine(bed.positions, radii=bed.radii, species_table=self.species, material=self.material,
                       walls=walls or self.silo(bed.orifice_open), velocities=bed.velocities,
-                      angular_velocities=bed.angular_velocities, dt=self.dt, skin=self.skin, threads=threads)
+                      angular_velocities=bed.angular_velocities, dt=self.dt, skin=self.skin, threads=threads,
+                      device=device)
 
 
 def default_cache() -> Path:
@@ -174,13 +175,15 @@ def _stamp(seed: int, *more: float) -> np.ndarray:
     return np.array([problem.material.normal_stiffness, problem.walls.cylinder_radius, seed, *more])
 
 
-def settled_bed(n: int, cache: Path | None = None, seed: int = 1, threads: int | None = None, log=None) -> Bed:
+def settled_bed(n: int, cache: Path | None = None, seed: int = 1, threads: int | None = None, log=None,
+                device: str = "cpu") -> Bed:
     """A settled N-particle bed of the benchmark (at rest, orifice closed), made once and cached.
 
     N ≤ 20,000: a jittered lattice with random species settles from rest with the orifice closed
     (E_kin/E_pot < 1e-4, at most 1.5 s). Larger N: copies of the settled 20,000-particle bed
     (without the 0.5 % highest particles) stacked 1.5 r_b apart settle in the same way (at most
     0.5 s). The file also records k_n and the seed; a cached bed of another problem is remade.
+    ``device``: where the settling runs (the bed does not depend on it beyond rounding).
     """
     if n < 1:
         raise ValueError(f"bench: size {n} must be a positive number of particles")
@@ -197,7 +200,7 @@ def settled_bed(n: int, cache: Path | None = None, seed: int = 1, threads: int |
         radii = rng.choice(problem.species.radii, n)
         max_time = 1.5
     else:
-        block = settled_bed(BLOCK, cache, seed, threads, log)
+        block = settled_bed(BLOCK, cache, seed, threads, log, device)
         block_pos, block_radii = block.positions, block.radii
         top = np.quantile(block_pos[:, 2], 0.995)
         keep = block_pos[:, 2] <= top
@@ -206,14 +209,14 @@ def settled_bed(n: int, cache: Path | None = None, seed: int = 1, threads: int |
         pos = np.concatenate([block_pos + [0.0, 0.0, k * (top + 1.5 * r_b)] for k in range(copies)])[:n]
         radii = np.concatenate([block_radii] * copies)[:n]
         max_time = 0.5
-    engine = problem.engine(Bed(pos, radii), threads)
+    engine = problem.engine(Bed(pos, radii), threads, device=device)
     settle(engine, max_time, log=log)
     _store(path, positions=engine.positions, radii=engine.radii, stamp=stamp)
     return Bed(engine.positions, engine.radii)
 
 
 def discharging_bed(n: int, cache: Path | None = None, seed: int = 1, threads: int | None = None,
-                    log=None) -> Bed:
+                    log=None, device: str = "cpu") -> Bed:
     """The settled bed :data:`DISCHARGE_START` = 0.2 s after the orifice opened (the particles that
     left removed), with its velocities: the start of the "discharge" phase. Made once and cached."""
     problem = BenchProblem.standard()
@@ -221,7 +224,7 @@ def discharging_bed(n: int, cache: Path | None = None, seed: int = 1, threads: i
     path = cache / "bench" / f"flow-{n}-seed{seed}.npz"
     stamp = _stamp(seed, DISCHARGE_START)
     if (data := _cached(path, stamp)) is None:
-        engine = problem.engine(settled_bed(n, cache, seed, threads, log), threads)
+        engine = problem.engine(settled_bed(n, cache, seed, threads, log, device), threads, device=device)
         engine.open_orifice()
         if log:
             log(f"discharging N={n} for {DISCHARGE_START} s (once; cached in {path.parent})")
@@ -233,10 +236,10 @@ def discharging_bed(n: int, cache: Path | None = None, seed: int = 1, threads: i
 
 
 def benchmark_beds(n: int, phases=PHASES, cache: Path | None = None, seed: int = 1, threads: int | None = None,
-                   log=None) -> dict[str, Bed]:
+                   log=None, device: str = "cpu") -> dict[str, Bed]:
     """The bed each phase starts from."""
     make = {"settled bed": settled_bed, "discharge": discharging_bed}
-    return {phase: make[phase](n, cache, seed, threads, log) for phase in phases}
+    return {phase: make[phase](n, cache, seed, threads, log, device) for phase in phases}
 
 
 def _kinetic(engine: Engine) -> float:
@@ -262,17 +265,18 @@ def time_steps(engine: Engine, steps: int, chunk: int) -> tuple[float, float, in
     return particle_steps / wall, wall, engine.rebuilds - rebuilds, engine.n
 
 
-def run_siloflow(beds: dict[str, Bed], steps: int, threads: int | None = None) -> list[dict]:
+def run_siloflow(beds: dict[str, Bed], steps: int, threads: int | None = None, device: str = "cpu") -> list[dict]:
     """Time ``steps`` steps from each phase's bed; one result row per phase (see :func:`run_bench`)."""
     problem = BenchProblem.standard()
     rows = []
     for phase, bed in beds.items():
-        engine = problem.engine(bed, threads)
+        engine = problem.engine(bed, threads, device=device)
         engine.step(10)  # compilation (from the on-disk cache after the first run) and the first rebuild
         n0 = engine.n
         contacts = 2 * len(engine.contacts().pairs) / n0
         psps, wall, rebuilds, n_end = time_steps(engine, steps, chunk=max(steps // 10, 1))
-        rows.append(dict(code="siloflow", phase=phase, n=bed.n, psps=psps, wall_s=wall, steps=steps,
+        rows.append(dict(code="siloflow", device=engine.device, phase=phase, n=bed.n, psps=psps, wall_s=wall,
+                         steps=steps,
                          rebuilds=rebuilds, particles=(n0 + n_end) / 2, particles_end=n_end,
                          workers=engine.threads or numba.get_num_threads(), contacts_per_particle=contacts,
                          kinetic_energy=_kinetic(engine), memory_mib=engine.memory_bytes / 2**20,
@@ -282,14 +286,14 @@ def run_siloflow(beds: dict[str, Bed], steps: int, threads: int | None = None) -
 
 def run_bench(sizes=SIZES, steps: int = 2000, threads: int | None = None, peer: str | None = None,
               repeats: int = 1, phases=PHASES, cache: Path | None = None, workdir: Path | None = None,
-              ranks: int = 2, log=None, on_row=None) -> list[dict]:
+              ranks: int = 2, log=None, on_row=None, device: str = "cpu") -> list[dict]:
     """Time siloflow (and the peer) on each size: per repeat, siloflow's phases, then the peer's
     from the same beds, so that the two codes alternate. Returns every row (also passed to ``on_row``
     as it is measured); :func:`ratios` sums them up.
 
     ``peer``: None or "liggghts" (:func:`siloflow.experiments.liggghts_peer.run_liggghts`, run in
     ``workdir``/liggghts-N with ``mpirun -np ranks``). Raises PeerMissing before any timing when
-    the peer is not installed.
+    the peer is not installed. ``device``: where siloflow runs (and settles the beds it makes).
     """
     for name, value in (("steps", steps), ("repeats", repeats)):
         if int(value) != value or value < 1:
@@ -299,6 +303,7 @@ def run_bench(sizes=SIZES, steps: int = 2000, threads: int | None = None, peer: 
         raise ValueError(f"bench: phase {bad[0]!r} is not one of {', '.join(PHASES)}")
     if peer not in (None, "liggghts"):
         raise ValueError(f"bench: peer {peer!r} is not known (liggghts)")
+    device = resolve_device(device)
     if peer:
         from .liggghts_peer import find_liggghts, run_liggghts  # (it imports this module)
         find_liggghts()
@@ -306,9 +311,9 @@ def run_bench(sizes=SIZES, steps: int = 2000, threads: int | None = None, peer: 
     with tempfile.TemporaryDirectory(prefix="siloflow-bench-") as scratch:
         base = Path(workdir) if workdir is not None else Path(scratch)
         for n in sizes:
-            beds = benchmark_beds(n, phases, cache, threads=threads, log=log)
+            beds = benchmark_beds(n, phases, cache, threads=threads, log=log, device=device)
             for repeat in range(repeats):
-                measured = run_siloflow(beds, steps, threads)
+                measured = run_siloflow(beds, steps, threads, device)
                 if peer:
                     measured += run_liggghts(beds, steps, base / f"liggghts-{n}", ranks)
                 for row in measured:

@@ -89,12 +89,14 @@ class ProtocolConfig(_Section):
 
 
 class NumericsConfig(_Section):
-    """Time step (SPEC §3), neighbour skin, gravity."""
+    """Time step (SPEC §3), neighbour skin, gravity, and the device the engine runs on."""
     dt: float | None = Field(None, gt=0, description="Δt (s); default dt_fraction × t_c")
     dt_fraction: float = Field(1.0 / 50.0, gt=0)
     skin: float | None = Field(None, gt=0, description="Verlet skin (m); default 0.2 r_min")
     gravity: float = Field(10.0, gt=0, description="g (m/s^2) along -z")
     force_dt: bool = Field(False, description="run even when Δt > t_c/5")
+    device: Literal["cpu", "gpu", "auto"] = Field(
+        "cpu", description="where the engine runs: cpu, gpu (numba-cuda) or auto (the GPU when one is visible)")
 
 
 class MeasurementsConfig(_Section):

@@ -30,7 +30,7 @@ import numpy as np
 
 from ..analysis.flow import fit_slope, read_table, summarize_flow
 from ..analysis.surface import free_surface, slab_solid_fraction
-from ..engine import Engine
+from ..engine import Engine, resolve_device
 from ..io.snapshots import SnapshotWriter, check_file, list_snapshots
 from .checkpoint import checkpoints, latest_checkpoint, write_checkpoint
 from .config import Config, ConfigError, load_config
@@ -74,15 +74,17 @@ class _Silent:
 class SiloRun:
     """One run of the protocol in a directory; make it with :meth:`create` or :meth:`resume`,
     then call :meth:`run`. A ``reporter`` (start, update, event, stop; see siloflow.cli) is told
-    about progress and events."""
+    about progress and events. ``device`` ("cpu", "gpu", "auto") overrides ``numerics.device``;
+    a run may resume on another device than the one it started on."""
 
     def __init__(self, directory: Path, config: Config, engine: Engine | None, state: dict,
-                 threads: int | None, reporter=None):
+                 threads: int | None, reporter=None, device: str | None = None):
         self.directory = directory
         self.config = config
         self.engine = engine
         self.state = state
         self.threads = threads
+        self.device = device or config.numerics.device
         self.species = config.species_table()
         self.rng = np.random.default_rng(config.seed)
         if "rng" in state:
@@ -98,10 +100,11 @@ class SiloRun:
     # ------------------------------------------------------------------ creating / resuming
     @classmethod
     def create(cls, config: Config, directory: str | Path, force: bool = False,
-               threads: int | None = None, reporter=None) -> SiloRun:
+               threads: int | None = None, reporter=None, device: str | None = None) -> SiloRun:
         """A new run in ``directory`` (refused if it holds a run, unless ``force``, which
         replaces only the files a run writes)."""
         directory = Path(directory)
+        _check_device(device or config.numerics.device)
         if directory.exists() and not directory.is_dir():
             raise RunError(f"--out {directory} exists and is not a directory")
         existing = [name for name in (*RUN_FILES, "checkpoints") if (directory / name).exists()]
@@ -120,14 +123,15 @@ class SiloRun:
         run = cls(directory, config, None, {"phase": PHASES[0], "row": 0, "flow_rows": 0, "settle_rows": 0,
                                             "snapshots": 0, "reinserted_mass": 0.0, "reinserted_count": 0,
                                             "mass_out": 0.0, "surface": [], "settling": {}, "wall_time": 0.0,
-                                            "discharge_start_step": None}, threads, reporter)
+                                            "discharge_start_step": None}, threads, reporter, device)
         run._write_headers()
         run._log(f"created: N = {config.particles.count}, {len(run.species.radius)} species, "
-                 f"dt = {config.time_step():.4g} s")
+                 f"dt = {config.time_step():.4g} s, device {_check_device(run.device)}")
         return run
 
     @classmethod
-    def resume(cls, directory: str | Path, threads: int | None = None, reporter=None) -> SiloRun:
+    def resume(cls, directory: str | Path, threads: int | None = None, reporter=None,
+               device: str | None = None) -> SiloRun:
         """Continue the run in ``directory`` from its newest usable checkpoint."""
         directory = Path(directory)
         if not (directory / "config.toml").exists():
@@ -137,15 +141,16 @@ class SiloRun:
         except ConfigError as error:
             raise RunError(f"--resume {directory}: {error}") from None
         if not checkpoints(directory / "checkpoints"):
-            run = cls.create(config, directory, force=True, threads=threads, reporter=reporter)  # died before its first checkpoint
+            run = cls.create(config, directory, force=True, threads=threads, reporter=reporter,
+                             device=device)  # died before its first checkpoint
             run._log("resumed before the first checkpoint: started again")
             return run
         path, engine_state, state, refused = latest_checkpoint(directory / "checkpoints")
         engine = Engine.from_state(engine_state, species_table=config.species_table(),
                                    material=config.material.material(), walls=config.silo.silo(),
                                    gravity=(0.0, 0.0, -config.numerics.gravity), threads=threads,
-                                   skin=config.numerics.skin)
-        run = cls(directory, config, engine, state, threads, reporter)
+                                   skin=config.numerics.skin, device=_check_device(device or config.numerics.device))
+        run = cls(directory, config, engine, state, threads, reporter, device)
         for line in refused:
             run._log(f"refused {line}")
         _keep_rows(directory / "flow.csv", state["flow_rows"])
@@ -160,12 +165,12 @@ class SiloRun:
                 damaged = snapshots.with_name(f"snapshots.damaged-{int(wallclock.time())}.h5")
                 snapshots.rename(damaged)
                 run._log(f"{error}: kept as {damaged.name}; later snapshots go to a new file")
-        run._log(f"resumed from {path.name} (phase {state['phase']}, t = {engine.time:.6g} s)")
+        run._log(f"resumed from {path.name} (phase {state['phase']}, t = {engine.time:.6g} s) on the {engine.device}")
         return run
 
     @classmethod
     def branch(cls, bed: str | Path, config: Config, directory: str | Path, threads: int | None = None,
-               reporter=None) -> SiloRun:
+               reporter=None, device: str | None = None) -> SiloRun:
         """A new run in ``directory`` whose discharge starts from the settled bed of the run in
         ``bed`` (one that stopped at the opening, see :meth:`run`). ``config`` may differ from the
         bed's only in what acts after the opening (``DISCHARGE_KEYS``), so that one settled bed
@@ -192,9 +197,9 @@ class SiloRun:
         engine = Engine.from_state(engine_state, species_table=config.species_table(),
                                    material=config.material.material(), walls=config.silo.silo(),
                                    gravity=(0.0, 0.0, -config.numerics.gravity), threads=threads,
-                                   skin=config.numerics.skin)
+                                   skin=config.numerics.skin, device=_check_device(device or config.numerics.device))
         state["wall_time"] = 0.0  # the branch's own stepping; the bed's is in the bed's directory
-        run = cls(directory, config, engine, state, threads, reporter)
+        run = cls(directory, config, engine, state, threads, reporter, device)
         (directory / "config.toml").write_text(config.to_toml())
         _write_json(directory / "resolved.json", config.resolved())
         run._write_headers()
@@ -251,7 +256,7 @@ class SiloRun:
         self.engine = Engine(positions, species=species, species_table=self.species,
                              material=c.material.material(), walls=c.silo.silo(), velocities=velocities,
                              dt=c.time_step(), skin=c.numerics.skin, gravity=(0.0, 0.0, -c.numerics.gravity),
-                             threads=self.threads, force_dt=c.numerics.force_dt)
+                             threads=self.threads, force_dt=c.numerics.force_dt, device=self.device)
         self._log(f"granular gas: {c.particles.count} particles of r = {c.gas_radius:.4g} m up to "
                   f"z = {positions[:, 2].max():.3g} m")
 
@@ -437,6 +442,14 @@ DISCHARGE_KEYS = {"silo": ("orifice_radius",), "protocol": ("discharge_duration"
                   "measurements": ("surface_window", "bulk_slab_offset", "bulk_slab_thickness", "steady_blocks")}
 
 
+def _check_device(device: str) -> str:
+    """The device, or a RunError saying why it cannot be used (before anything is written)."""
+    try:
+        return resolve_device(device)
+    except ValueError as error:
+        raise RunError(str(error)) from None
+
+
 def _at_opening(state: dict) -> bool:
     return state["phase"] == "discharge" and state["discharge_start_step"] is None
 
@@ -445,6 +458,7 @@ def _before_opening(config: Config) -> dict:
     """The parts of a config that act before the orifice opens (all but ``DISCHARGE_KEYS``)."""
     data = config.model_dump()
     data.pop("preset")
+    data["numerics"].pop("device")  # where it runs, not what it computes
     for section, keys in DISCHARGE_KEYS.items():
         for key in keys:
             data[section].pop(key)

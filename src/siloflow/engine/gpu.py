@@ -1,0 +1,915 @@
+"""GPU backend: the time step as numba-cuda kernels, one thread per particle.
+
+The per-contact physics is :mod:`siloflow.physics.contact` and the wall geometry
+:mod:`siloflow.geometry.silo`, the very functions the CPU backend compiles, here compiled as CUDA
+device functions; only the loops differ from :mod:`siloflow.engine.cpu`.
+
+What differs from the CPU backend, and why
+- **Full neighbour list.** Each pair is listed in both rows and evaluated by both threads, each
+  summing only its own force: no atomics, and every sum has a fixed order, so a run is
+  deterministic. Each side keeps its own copy of the tangential spring; the two copies are exact
+  negatives of each other (the contact law is odd in n, v_rel and ξ, and IEEE rounding is
+  symmetric under negation), so they agree with the CPU's single spring to rounding.
+- **Layout.** Arrays are stored component-major, (3, cap) for vectors and (slots, cap) for the
+  neighbour and history rows, so that the threads of a warp read consecutive addresses.
+- **Rebuild on the device.** Bounding box (block reductions), cell of each particle, cell counts,
+  exclusive prefix sum, scatter, then each cell's particles ordered by id, so the sorted order
+  depends on the positions and ids only. Particle arrays and history rows are gathered into
+  spare arrays, the list is built, and each history row is realigned by partner id.
+- **No host round trip per step.** The kick-drift kernel raises device flags (a particle moved
+  more than skin/2, a particle is below the outlet); every rebuild kernel returns at once unless
+  the flag names the current step, and every kernel returns once an earlier step has stopped the
+  batch. The host reads the flags once per batch of steps.
+
+Step t (velocity Verlet, the same scheme and half-kick arithmetic as the CPU backend):
+kick-drift(t) → [rebuild(t) if flagged] → forces(t). The closing half kick of a batch is its own
+kernel (a thread must not change its velocity while its neighbours read it); when a particle
+crossed the outlet at step t, the kick-drift of step t+1 applies only that closing half kick.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+from numba import cuda
+
+from ..geometry import silo as _silo
+from ..physics import contact as _contact
+from ..physics import rotation as _rotation
+from .cpu import DONE, GAMMA_N, GAMMA_T, K_N, K_T, MU, NEIGHBOUR_OVERFLOW, OUTLET
+
+contact_kinematics = cuda.jit(device=True)(_contact.contact_kinematics)
+contact_force = cuda.jit(device=True)(_contact.contact_force)
+advance_quaternion = cuda.jit(device=True)(_rotation.advance_quaternion)
+cylinder_contact = cuda.jit(device=True)(_silo.cylinder_contact)
+plate_contact = cuda.jit(device=True)(_silo.plate_contact)
+
+SIMULATED = bool(numba.config.ENABLE_CUDASIM)
+THREADS = 32 if SIMULATED else 128       # threads per block
+SCAN_THREADS = 32 if SIMULATED else 1024  # the single block of the prefix sum
+_kernel = cuda.jit(cache=not SIMULATED)
+_device = cuda.jit(device=True)
+
+# Device flags (int64). Steps are numbered by the host; "never" is a step that never comes.
+BELOW, OVERFLOW, REBUILD, MOST, REBUILDS, COUNT = range(6)
+N_FLAGS = 8
+NEVER = 2**62
+# Rows of the per-species table and entries of the scalar table.
+RADIUS, MASS, INV_MASS, INV_INERTIA = range(4)
+DT, GX, GY, GZ, SKIN, CELL, CYL_R, ORIFICE_R, OUTLET_Z, HAS_CYL, HAS_PLATE, CLAMP = range(12)
+N_SCALARS = 12
+# Grid (int64): cells along x, y, z and their number; grid origin and 1/edge (float64).
+NX, NY, NZ, N_CELLS = range(4)
+
+
+def available() -> tuple[bool, str]:
+    """(True, "") when a CUDA GPU (or numba's simulator) can run the kernels, else (False, why)."""
+    try:
+        if cuda.is_available():
+            return True, ""
+    except Exception as error:  # a broken driver installation
+        return False, f"CUDA is not usable: {error}"
+    return False, "no CUDA GPU is visible (numba.cuda.is_available() is False)"
+
+
+# --------------------------------------------------------------------------- device helpers
+@_device
+def _stopped(flags, t):
+    """Step t comes after the step that stopped the batch (outlet or neighbour overflow)."""
+    return t > flags[BELOW] or t > flags[OVERFLOW]
+
+
+@_device
+def _rebuilding(flags, t):
+    return flags[REBUILD] == t and not _stopped(flags, t)
+
+
+@_device
+def _pair(dx, dy, dz, d2, ri, rj, law, vi0, vi1, vi2, wi0, wi1, wi2, vj0, vj1, vj2, wj0, wj1, wj2,
+          xi0, xi1, xi2, spring_dt, clamp):
+    """As the CPU backend's: overlap, normal, arm of i and the contact_force tuple of a touching pair."""
+    d = math.sqrt(d2)
+    inv_d = 1.0 / d
+    nx = dx * inv_d
+    ny = dy * inv_d
+    nz = dz * inv_d
+    overlap = ri + rj - d
+    ax, ay, az, ux, uy, uz = contact_kinematics(nx, ny, nz, overlap, ri, rj, vi0, vi1, vi2, wi0, wi1, wi2,
+                                                vj0, vj1, vj2, wj0, wj1, wj2)
+    f = contact_force(nx, ny, nz, overlap, ux, uy, uz, xi0, xi1, xi2, law[K_N], law[GAMMA_N], law[K_T],
+                      law[GAMMA_T], law[MU], spring_dt, clamp)
+    return ax, ay, az, f
+
+
+@_device
+def _add_contact(fx, fy, fz, tx, ty, tz, ax, ay, az, f):
+    """The running sums of force and torque plus one contact's F (f[0:3]) and a × F_t (f[3:6])."""
+    return (fx + f[0], fy + f[1], fz + f[2], tx + (ay * f[5] - az * f[4]), ty + (az * f[3] - ax * f[5]),
+            tz + (ax * f[4] - ay * f[3]))
+
+
+@_device
+def _wall_geometry(wall, x, y, z, r, scalars):
+    if wall == 0:
+        if scalars[HAS_CYL] != 0.0:
+            return cylinder_contact(x, y, z, r, scalars[CYL_R])
+    elif scalars[HAS_PLATE] != 0.0:
+        return plate_contact(x, y, z, r, scalars[ORIFICE_R])
+    return -1.0, 0.0, 0.0, 0.0
+
+
+# --------------------------------------------------------------------------- the step
+@_device
+def _kick(i, vel, omega, force, torque, species, props, scalars):
+    """v += ½Δt F/m, ω += ½Δt T/I for particle i."""
+    s = species[i]
+    a = 0.5 * scalars[DT] * props[INV_MASS, s]
+    b = 0.5 * scalars[DT] * props[INV_INERTIA, s]
+    for d in range(3):
+        vel[d, i] += a * force[d, i]
+        omega[d, i] += b * torque[d, i]
+
+
+@_kernel
+def _kick_drift(pos, vel, omega, quat, force, torque, pos_ref, species, props, scalars, n, half_kicks, t, flags):
+    """``half_kicks`` × (v += ½Δt F/m, ω += ½Δt T/I), then x += Δt v and q ← exp(½Δt ω) q; raises
+    REBUILD when the particle moved more than skin/2 since the last build and BELOW when it fell
+    below the outlet. Right after the step that raised BELOW: only that step's closing half kick."""
+    i = cuda.grid(1)
+    if i >= n:
+        return
+    if t == flags[BELOW] + 1 and flags[BELOW] < flags[OVERFLOW]:
+        _kick(i, vel, omega, force, torque, species, props, scalars)
+        return
+    if _stopped(flags, t):
+        return
+    s = species[i]
+    dt = scalars[DT]
+    a = 0.5 * dt * props[INV_MASS, s]
+    b = 0.5 * dt * props[INV_INERTIA, s]
+    for d in range(3):
+        for _ in range(half_kicks):
+            vel[d, i] += a * force[d, i]
+            omega[d, i] += b * torque[d, i]
+        pos[d, i] += dt * vel[d, i]
+    q = advance_quaternion(quat[0, i], quat[1, i], quat[2, i], quat[3, i], omega[0, i], omega[1, i], omega[2, i], dt)
+    for d in range(4):
+        quat[d, i] = q[d]
+    dx = pos[0, i] - pos_ref[0, i]
+    dy = pos[1, i] - pos_ref[1, i]
+    dz = pos[2, i] - pos_ref[2, i]
+    half_skin = 0.5 * scalars[SKIN]
+    if dx * dx + dy * dy + dz * dz > half_skin * half_skin:
+        flags[REBUILD] = t  # every writer writes the same value
+    if pos[2, i] < scalars[OUTLET_Z]:
+        cuda.atomic.min(flags, BELOW, t)
+
+
+@_kernel
+def _forces(pos, vel, omega, species, ids, force, torque, nbr, nbr_count, hist_partner, hist_xi, wall_xi, props,
+            pair_law, wall_law, scalars, n, update_history, t, flags):
+    """Force and torque on particle i from all its neighbours and walls, plus gravity; with
+    ``update_history`` its springs advance by Δt in place (slot q = neighbour q)."""
+    i = cuda.grid(1)
+    if i >= n or _stopped(flags, t) or flags[OVERFLOW] == t:
+        return
+    clamp = scalars[CLAMP] != 0.0
+    spring_dt = scalars[DT] if update_history else 0.0
+    si = species[i]
+    ri = props[RADIUS, si]
+    x0 = pos[0, i]
+    x1 = pos[1, i]
+    x2 = pos[2, i]
+    vi0 = vel[0, i]
+    vi1 = vel[1, i]
+    vi2 = vel[2, i]
+    wi0 = omega[0, i]
+    wi1 = omega[1, i]
+    wi2 = omega[2, i]
+    fx = 0.0
+    fy = 0.0
+    fz = 0.0
+    tx = 0.0
+    ty = 0.0
+    tz = 0.0
+    for q in range(nbr_count[i]):
+        j = nbr[q, i]
+        sj = species[j]
+        rj = props[RADIUS, sj]
+        rs = ri + rj
+        dx = x0 - pos[0, j]
+        dy = x1 - pos[1, j]
+        dz = x2 - pos[2, j]
+        d2 = dx * dx + dy * dy + dz * dz
+        if d2 >= rs * rs:
+            if update_history:  # an open contact loses its spring
+                hist_partner[q, i] = -1
+                hist_xi[q, 0, i] = 0.0
+                hist_xi[q, 1, i] = 0.0
+                hist_xi[q, 2, i] = 0.0
+            continue
+        ax, ay, az, f = _pair(dx, dy, dz, d2, ri, rj, pair_law[si, sj], vi0, vi1, vi2, wi0, wi1, wi2,
+                              vel[0, j], vel[1, j], vel[2, j], omega[0, j], omega[1, j], omega[2, j],
+                              hist_xi[q, 0, i], hist_xi[q, 1, i], hist_xi[q, 2, i], spring_dt, clamp)
+        fx, fy, fz, tx, ty, tz = _add_contact(fx, fy, fz, tx, ty, tz, ax, ay, az, f)
+        if update_history:
+            hist_partner[q, i] = ids[j]
+            hist_xi[q, 0, i] = f[6]
+            hist_xi[q, 1, i] = f[7]
+            hist_xi[q, 2, i] = f[8]
+    for wall in range(2):
+        overlap, nx, ny, nz = _wall_geometry(wall, x0, x1, x2, ri, scalars)
+        if overlap > 0.0:
+            ax, ay, az, ux, uy, uz = contact_kinematics(nx, ny, nz, overlap, ri, 0.0, vi0, vi1, vi2, wi0, wi1, wi2,
+                                                        0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+            law = wall_law[wall, si]
+            f = contact_force(nx, ny, nz, overlap, ux, uy, uz, wall_xi[wall, 0, i], wall_xi[wall, 1, i],
+                              wall_xi[wall, 2, i], law[K_N], law[GAMMA_N], law[K_T], law[GAMMA_T], law[MU],
+                              spring_dt, clamp)
+            fx, fy, fz, tx, ty, tz = _add_contact(fx, fy, fz, tx, ty, tz, ax, ay, az, f)
+            if update_history:
+                wall_xi[wall, 0, i] = f[6]
+                wall_xi[wall, 1, i] = f[7]
+                wall_xi[wall, 2, i] = f[8]
+        elif update_history:
+            wall_xi[wall, 0, i] = 0.0
+            wall_xi[wall, 1, i] = 0.0
+            wall_xi[wall, 2, i] = 0.0
+    m = props[MASS, si]
+    force[0, i] = m * scalars[GX] + fx
+    force[1, i] = m * scalars[GY] + fy
+    force[2, i] = m * scalars[GZ] + fz
+    torque[0, i] = tx
+    torque[1, i] = ty
+    torque[2, i] = tz
+
+
+@_kernel
+def _close(vel, omega, force, torque, species, props, scalars, n, t, final, flags):
+    """The closing half kick of step t, the last of a batch, if that step completed and either a
+    particle crossed the outlet in it or it is the last step asked for (``final``). t < 0: always
+    (finishing a step the host completed after growing the list)."""
+    i = cuda.grid(1)
+    if i >= n:
+        return
+    if t >= 0 and not (t < flags[OVERFLOW] and (flags[BELOW] == t or (final and flags[BELOW] == NEVER))):
+        return
+    _kick(i, vel, omega, force, torque, species, props, scalars)
+
+
+@_kernel
+def _reset(flags, t, rebuild):
+    """Start a batch: nothing stopped, counters zero, and a rebuild at step t if asked."""
+    if cuda.grid(1) == 0:
+        flags[BELOW] = NEVER
+        flags[OVERFLOW] = NEVER
+        flags[REBUILD] = t if rebuild else -1
+        flags[MOST] = 0
+        flags[REBUILDS] = 0
+        flags[COUNT] = 0
+
+
+# --------------------------------------------------------------------------- the rebuild
+@_kernel
+def _clear_cells(cell_count, cell_fill, bounds, t, flags):
+    """Zero the cell counters (grid-stride: launched with one thread per particle)."""
+    k = cuda.grid(1)
+    if not _rebuilding(flags, t):
+        return
+    for c in range(k, cell_count.shape[0], cuda.gridsize(1)):
+        cell_count[c] = 0
+        cell_fill[c] = 0
+    if k == 0:
+        for d in range(3):
+            bounds[d] = math.inf
+            bounds[3 + d] = -math.inf
+
+
+@_kernel
+def _bounds(pos, n, bounds, t, flags):
+    """Bounding box of the first n centres: a tree reduction per block, one atomic per block."""
+    if not _rebuilding(flags, t):  # the same for every thread: the barriers below are reached by all
+        return
+    lo = cuda.shared.array((3, THREADS), numba.float64)
+    hi = cuda.shared.array((3, THREADS), numba.float64)
+    i = cuda.grid(1)
+    k = cuda.threadIdx.x
+    for d in range(3):
+        lo[d, k] = pos[d, i] if i < n else math.inf
+        hi[d, k] = pos[d, i] if i < n else -math.inf
+    cuda.syncthreads()
+    width = THREADS // 2
+    while width > 0:
+        if k < width:
+            for d in range(3):
+                lo[d, k] = min(lo[d, k], lo[d, k + width])
+                hi[d, k] = max(hi[d, k], hi[d, k + width])
+        cuda.syncthreads()
+        width //= 2
+    if k == 0:
+        for d in range(3):
+            cuda.atomic.min(bounds, d, lo[d, 0])
+            cuda.atomic.max(bounds, 3 + d, hi[d, 0])
+
+
+@_device
+def _grid(bounds, cell_size, max_cells):
+    """Cells of edge ≥ cell_size over the box (coarser when a far outlier would need too many)."""
+    h = cell_size
+    while True:
+        nx = int((bounds[3] - bounds[0]) / h) + 1
+        ny = int((bounds[4] - bounds[1]) / h) + 1
+        nz = int((bounds[5] - bounds[2]) / h) + 1
+        if nx * ny * nz <= max_cells:
+            return nx, ny, nz, h
+        h *= 1.25
+
+
+@_kernel
+def _assign_cells(pos, ids, cell_of, cell_count, removed, bounds, grid, scalars, n, max_cells, t, flags):
+    """Cell of each particle (x fastest); a particle being removed goes to one extra cell after
+    the last, so that the sort puts it at the end."""
+    i = cuda.grid(1)
+    if i >= n or not _rebuilding(flags, t):
+        return
+    nx, ny, nz, h = _grid(bounds, scalars[CELL], max_cells)  # the same in every thread
+    if i == 0:
+        grid[NX] = nx
+        grid[NY] = ny
+        grid[NZ] = nz
+        grid[N_CELLS] = nx * ny * nz
+    if removed[ids[i]] != 0:
+        c = nx * ny * nz
+    else:
+        inv_h = 1.0 / h
+        cx = min(int((pos[0, i] - bounds[0]) * inv_h), nx - 1)
+        cy = min(int((pos[1, i] - bounds[1]) * inv_h), ny - 1)
+        cz = min(int((pos[2, i] - bounds[2]) * inv_h), nz - 1)
+        c = (cz * ny + cy) * nx + cx
+    cell_of[i] = c
+    cuda.atomic.add(cell_count, c, 1)
+
+
+@_kernel
+def _scan(cell_count, cell_start, grid, t, flags):
+    """cell_start = exclusive prefix sum of cell_count over the cells and the extra cell (one
+    block: each thread sums a run of cells, the run totals are scanned, each run is written)."""
+    if not _rebuilding(flags, t):
+        return
+    items = grid[N_CELLS] + 1
+    k = cuda.threadIdx.x
+    run = (items + SCAN_THREADS - 1) // SCAN_THREADS
+    first = min(k * run, items)
+    last = min(first + run, items)
+    total = 0
+    for c in range(first, last):
+        total += cell_count[c]
+    sums = cuda.shared.array(SCAN_THREADS, numba.int64)
+    sums[k] = total
+    cuda.syncthreads()
+    if k == 0:
+        acc = 0
+        for m in range(SCAN_THREADS):
+            v = sums[m]
+            sums[m] = acc
+            acc += v
+        cell_start[items] = acc
+    cuda.syncthreads()
+    acc = sums[k]
+    for c in range(first, last):
+        cell_start[c] = acc
+        acc += cell_count[c]
+
+
+@_kernel
+def _scatter(cell_of, cell_start, cell_fill, order, n, t, flags):
+    i = cuda.grid(1)
+    if i >= n or not _rebuilding(flags, t):
+        return
+    c = cell_of[i]
+    order[cell_start[c] + cuda.atomic.add(cell_fill, c, 1)] = i
+
+
+@_kernel
+def _sort_cells(order, ids, cell_start, grid, t, flags):
+    """Within each cell, slots in ascending id (the scatter's order depends on thread timing).
+    Grid-stride over the cells and the extra cell."""
+    if not _rebuilding(flags, t):
+        return
+    for c in range(cuda.grid(1), grid[N_CELLS] + 1, cuda.gridsize(1)):
+        first = cell_start[c]
+        for k in range(first + 1, cell_start[c + 1]):
+            slot = order[k]
+            key = ids[slot]
+            m = k - 1
+            while m >= first and ids[order[m]] > key:
+                order[m + 1] = order[m]
+                m -= 1
+            order[m + 1] = slot
+
+
+@_kernel
+def _gather(order, pos, vel, omega, force, torque, quat, species, ids, cell_of, hist_count, wall_xi, hist_partner,
+            hist_xi, spare_vec, spare_quat, spare_int, spare_wall, spare_partner, spare_xi, n, t, flags):
+    """Slot k of the spares ← slot order[k]: particles, wall springs and history rows."""
+    k = cuda.grid(1)
+    if k >= n or not _rebuilding(flags, t):
+        return
+    src = order[k]
+    for d in range(3):
+        spare_vec[0, d, k] = pos[d, src]
+        spare_vec[1, d, k] = vel[d, src]
+        spare_vec[2, d, k] = omega[d, src]
+        spare_vec[3, d, k] = force[d, src]
+        spare_vec[4, d, k] = torque[d, src]
+        for wall in range(2):
+            spare_wall[wall, d, k] = wall_xi[wall, d, src]
+    for d in range(4):
+        spare_quat[d, k] = quat[d, src]
+    spare_int[0, k] = species[src]
+    spare_int[1, k] = ids[src]
+    spare_int[2, k] = cell_of[src]
+    count = hist_count[src]
+    spare_int[3, k] = count
+    for h in range(count):
+        spare_partner[h, k] = hist_partner[h, src]
+        for d in range(3):
+            spare_xi[h, d, k] = hist_xi[h, d, src]
+
+
+@_kernel
+def _put_back(spare_vec, spare_quat, spare_int, spare_wall, pos, vel, omega, force, torque, quat, species, ids,
+              cell_of, wall_xi, slot_of, n, n_live, t, flags):
+    """The gathered particles back in place; slots from n_live on are being removed."""
+    k = cuda.grid(1)
+    if k >= n or not _rebuilding(flags, t):
+        return
+    for d in range(3):
+        pos[d, k] = spare_vec[0, d, k]
+        vel[d, k] = spare_vec[1, d, k]
+        omega[d, k] = spare_vec[2, d, k]
+        force[d, k] = spare_vec[3, d, k]
+        torque[d, k] = spare_vec[4, d, k]
+        for wall in range(2):
+            wall_xi[wall, d, k] = spare_wall[wall, d, k]
+    for d in range(4):
+        quat[d, k] = spare_quat[d, k]
+    species[k] = spare_int[0, k]
+    ids[k] = spare_int[1, k]
+    cell_of[k] = spare_int[2, k]
+    slot_of[spare_int[1, k]] = k if k < n_live else -1
+
+
+@_kernel
+def _neighbours(pos, species, cell_of, cell_start, grid, nbr, nbr_count, pos_ref, props, scalars, n, t, flags):
+    """Full list: every j ≠ i with |x_i − x_j| < r_i + r_j + skin, in cell order. A row that does
+    not fit raises OVERFLOW (and MOST: the largest count)."""
+    i = cuda.grid(1)
+    if i >= n or not _rebuilding(flags, t):
+        return
+    nx = grid[NX]
+    ny = grid[NY]
+    nz = grid[NZ]
+    cap = nbr.shape[0]
+    c = cell_of[i]
+    cx = c % nx
+    cy = (c // nx) % ny
+    cz = c // (nx * ny)
+    ri = props[RADIUS, species[i]] + scalars[SKIN]
+    x0 = pos[0, i]
+    x1 = pos[1, i]
+    x2 = pos[2, i]
+    count = 0
+    for gz in range(max(cz - 1, 0), min(cz + 2, nz)):
+        for gy in range(max(cy - 1, 0), min(cy + 2, ny)):
+            row = (gz * ny + gy) * nx
+            for j in range(cell_start[row + max(cx - 1, 0)], cell_start[row + min(cx + 1, nx - 1) + 1]):
+                if j == i:
+                    continue
+                cut = ri + props[RADIUS, species[j]]
+                d0 = x0 - pos[0, j]
+                d1 = x1 - pos[1, j]
+                d2 = x2 - pos[2, j]
+                if d0 * d0 + d1 * d1 + d2 * d2 < cut * cut:
+                    if count < cap:
+                        nbr[count, i] = j
+                    count += 1
+    nbr_count[i] = min(count, cap)
+    if count > cap:
+        cuda.atomic.max(flags, MOST, count)
+        cuda.atomic.min(flags, OVERFLOW, t)
+    pos_ref[0, i] = x0
+    pos_ref[1, i] = x1
+    pos_ref[2, i] = x2
+
+
+@_kernel
+def _align(ids, nbr, nbr_count, hist_partner, hist_xi, hist_count, spare_int, spare_partner, spare_xi, n, t, flags):
+    """History row k from its gathered old row: slot q gets the spring with neighbour q, found by
+    partner id (none: partner −1, ξ = 0). After an overflow the old row is kept as it was (the
+    list is rebuilt once it has grown)."""
+    k = cuda.grid(1)
+    if k >= n or not _rebuilding(flags, t):
+        return
+    if k == 0:
+        flags[REBUILDS] += 1
+    old = spare_int[3, k]
+    if flags[OVERFLOW] == t:
+        for h in range(old):
+            hist_partner[h, k] = spare_partner[h, k]
+            for d in range(3):
+                hist_xi[h, d, k] = spare_xi[h, d, k]
+        hist_count[k] = old
+        return
+    for q in range(nbr_count[k]):
+        partner = ids[nbr[q, k]]
+        hist_partner[q, k] = -1
+        for d in range(3):
+            hist_xi[q, d, k] = 0.0
+        for h in range(old):
+            if spare_partner[h, k] == partner:
+                hist_partner[q, k] = partner
+                for d in range(3):
+                    hist_xi[q, d, k] = spare_xi[h, d, k]
+                break
+    hist_count[k] = nbr_count[k]
+
+
+# --------------------------------------------------------------------------- editing and reading
+@_kernel
+def _mark(ids_list, flag_of_id, value, m):
+    k = cuda.grid(1)
+    if k < m:
+        flag_of_id[ids_list[k]] = value
+
+
+@_kernel
+def _forget(ids, hist_partner, hist_xi, hist_count, wall_xi, forget, n):
+    """Erase the springs of flagged ids: their own and their partners' copies."""
+    i = cuda.grid(1)
+    if i >= n:
+        return
+    own = forget[ids[i]] != 0
+    if own:
+        for wall in range(2):
+            for d in range(3):
+                wall_xi[wall, d, i] = 0.0
+    for h in range(hist_count[i]):
+        partner = hist_partner[h, i]
+        if own or (partner >= 0 and forget[partner] != 0):
+            hist_partner[h, i] = -1
+            for d in range(3):
+                hist_xi[h, d, i] = 0.0
+
+
+@_kernel
+def _place(ids_list, new_pos, new_vel, slot_of, pos, vel, omega, force, torque, species, props, scalars, m):
+    """Move particles (at the given velocities, not spinning, force = gravity until the next step)."""
+    k = cuda.grid(1)
+    if k >= m:
+        return
+    i = slot_of[ids_list[k]]
+    mass = props[MASS, species[i]]
+    for d in range(3):
+        pos[d, i] = new_pos[d, k]
+        vel[d, i] = new_vel[d, k]
+        omega[d, i] = 0.0
+        torque[d, i] = 0.0
+    force[0, i] = mass * scalars[GX]
+    force[1, i] = mass * scalars[GY]
+    force[2, i] = mass * scalars[GZ]
+
+
+@_kernel
+def _set_species(ids_list, new_species, slot_of, species, m):
+    k = cuda.grid(1)
+    if k < m:
+        species[slot_of[ids_list[k]]] = new_species[k]
+
+
+@_kernel
+def _collect_below(pos, ids, n, outlet_z, out, flags):
+    i = cuda.grid(1)
+    if i < n and pos[2, i] < outlet_z:
+        out[cuda.atomic.add(flags, COUNT, 1)] = ids[i]
+
+
+@_kernel
+def _collect_springs(ids, hist_partner, hist_xi, hist_count, n, out_pairs, out_xi, flags):
+    """Each spring once, from the row of the lower id: (id_i, id_j) and ξ as i sees it. With an
+    empty output only counts them."""
+    i = cuda.grid(1)
+    if i >= n:
+        return
+    own = ids[i]
+    for h in range(hist_count[i]):
+        partner = hist_partner[h, i]
+        if partner > own:
+            k = cuda.atomic.add(flags, COUNT, 1)
+            if k < out_pairs.shape[1]:
+                out_pairs[0, k] = own
+                out_pairs[1, k] = partner
+                for d in range(3):
+                    out_xi[d, k] = hist_xi[h, d, i]
+
+
+# --------------------------------------------------------------------------- the host side
+def _blocks(n: int, threads: int = THREADS) -> int:
+    return max(1, (int(n) + threads - 1) // threads)
+
+
+class GpuState:
+    """The engine's state on the GPU and the host calls that drive it.
+
+    Made from the host state (particle arrays in any slot order, first n rows) and the springs as
+    a list of pairs; the list is built on the device at once. Slot order, neighbour rows and the
+    history live on the device only; :meth:`download` and :meth:`springs` bring back what a
+    reader needs.
+    """
+
+    def __init__(self, host, n: int, params, pairs: np.ndarray, springs: np.ndarray, neighbour_capacity: int):
+        cap = host.pos.shape[0]
+        self.capacity = cap
+        self.n = int(n)
+        self.n_ids = host.slot_of.shape[0]
+        self.max_cells = 2 * cap + 64
+        self._t = 0
+        self.flags = cuda.to_device(np.zeros(N_FLAGS, np.int64))
+        self._upload_params(params)
+        rows = lambda a: cuda.to_device(np.ascontiguousarray(np.moveaxis(a, 0, -1)))  # noqa: E731  (cap, …) → (…, cap)
+        self.pos, self.vel, self.omega = rows(host.pos), rows(host.vel), rows(host.omega)
+        self.force, self.torque, self.quat = rows(host.force), rows(host.torque), rows(host.quat)
+        self.pos_ref = cuda.to_device(np.zeros((3, cap)))
+        self.species, self.ids = cuda.to_device(host.species.copy()), cuda.to_device(host.ids.copy())
+        self.wall_xi = rows(host.wall_xi)
+        self.slot_of = cuda.to_device(host.slot_of.copy())
+        self.cell_of = cuda.device_array(cap, np.int32)
+        self.order = cuda.device_array(cap, np.int32)
+        self.cell_count = cuda.device_array(self.max_cells + 2, np.int32)
+        self.cell_fill = cuda.device_array(self.max_cells + 2, np.int32)
+        self.cell_start = cuda.device_array(self.max_cells + 3, np.int32)
+        self.bounds = cuda.device_array(6, np.float64)
+        self.grid = cuda.to_device(np.zeros(4, np.int64))
+        self.flag_of_id = cuda.to_device(np.zeros(self.n_ids, np.int32))
+        self.below = cuda.device_array(cap, np.int32)
+        self.spare_vec = cuda.device_array((5, 3, cap), np.float64)
+        self.spare_quat = cuda.device_array((4, cap), np.float64)
+        self.spare_int = cuda.device_array((4, cap), np.int32)
+        self.spare_wall = cuda.device_array((2, 3, cap), np.float64)
+        self.nbr_count = cuda.to_device(np.zeros(cap, np.int32))
+        partner, xi, count = _packed_rows(host.ids[: self.n], self.n, cap, pairs, springs)
+        self._allocate_rows(max(int(neighbour_capacity), partner.shape[0]))
+        self._load_rows(partner, xi, count)
+        self.rebuild()
+
+    # ---------------------------------------------------------------- set-up
+    def _upload_params(self, params):
+        self.props = cuda.to_device(np.stack([params.radius, params.mass, params.inv_mass, params.inv_inertia]))
+        self.pair_law = cuda.to_device(params.pair_law)
+        self.wall_law = cuda.to_device(params.wall_law)
+        self.set_walls(params)
+
+    def set_walls(self, params):
+        """The scalar parameters (Δt, gravity, skin, walls): uploaded when the walls change."""
+        scalars = np.zeros(N_SCALARS)
+        scalars[[DT, GX, GY, GZ, SKIN, CELL, CYL_R, ORIFICE_R, OUTLET_Z]] = (
+            params.dt, params.gx, params.gy, params.gz, params.skin, params.cell_size, params.cylinder_radius,
+            params.orifice_radius, params.outlet_z)
+        scalars[[HAS_CYL, HAS_PLATE, CLAMP]] = params.has_cylinder, params.has_plate, params.clamp_normal
+        self.scalars = cuda.to_device(scalars)
+        self.outlet_z = float(params.outlet_z)
+
+    def _allocate_rows(self, slots: int):
+        cap = self.capacity
+        self.nbr = cuda.device_array((slots, cap), np.int32)
+        self.hist_partner = cuda.device_array((slots, cap), np.int32)
+        self.hist_xi = cuda.device_array((slots, 3, cap), np.float64)
+        self.hist_count = cuda.device_array(cap, np.int32)
+        self.spare_partner = cuda.device_array((slots, cap), np.int32)
+        self.spare_xi = cuda.device_array((slots, 3, cap), np.float64)
+
+    def _load_rows(self, partner, xi, count):
+        slots = self.neighbour_capacity
+        full_partner = np.full((slots, self.capacity), -1, np.int32)
+        full_xi = np.zeros((slots, 3, self.capacity))
+        full_partner[: partner.shape[0]] = partner
+        full_xi[: xi.shape[0]] = xi
+        self.hist_partner.copy_to_device(full_partner)
+        self.hist_xi.copy_to_device(full_xi)
+        self.hist_count.copy_to_device(count)
+
+    @property
+    def neighbour_capacity(self) -> int:
+        return self.nbr.shape[0]
+
+    @property
+    def memory_bytes(self) -> int:
+        return sum(a.nbytes for a in vars(self).values() if hasattr(a, "nbytes") and hasattr(a, "copy_to_host"))
+
+    # ---------------------------------------------------------------- stepping
+    def _next_step(self) -> int:
+        self._t += 1
+        return self._t
+
+    def _flags(self) -> np.ndarray:
+        return self.flags.copy_to_host()
+
+    def _rebuild_kernels(self, t: int, n: int, n_live: int):
+        """The rebuild at step t (each kernel returns at once unless REBUILD names step t)."""
+        b = _blocks(n)
+        _clear_cells[b, THREADS](self.cell_count, self.cell_fill, self.bounds, t, self.flags)
+        _bounds[b, THREADS](self.pos, n, self.bounds, t, self.flags)
+        _assign_cells[b, THREADS](self.pos, self.ids, self.cell_of, self.cell_count, self.flag_of_id, self.bounds,
+                                  self.grid, self.scalars, n, self.max_cells, t, self.flags)
+        _scan[1, SCAN_THREADS](self.cell_count, self.cell_start, self.grid, t, self.flags)
+        _scatter[b, THREADS](self.cell_of, self.cell_start, self.cell_fill, self.order, n, t, self.flags)
+        _sort_cells[b, THREADS](self.order, self.ids, self.cell_start, self.grid, t, self.flags)
+        _gather[b, THREADS](self.order, self.pos, self.vel, self.omega, self.force, self.torque, self.quat,
+                            self.species, self.ids, self.cell_of, self.hist_count, self.wall_xi, self.hist_partner,
+                            self.hist_xi, self.spare_vec, self.spare_quat, self.spare_int, self.spare_wall,
+                            self.spare_partner, self.spare_xi, n, t, self.flags)
+        _put_back[b, THREADS](self.spare_vec, self.spare_quat, self.spare_int, self.spare_wall, self.pos, self.vel,
+                              self.omega, self.force, self.torque, self.quat, self.species, self.ids, self.cell_of,
+                              self.wall_xi, self.slot_of, n, n_live, t, self.flags)
+        _neighbours[b, THREADS](self.pos, self.species, self.cell_of, self.cell_start, self.grid, self.nbr,
+                                self.nbr_count, self.pos_ref, self.props, self.scalars, n_live, t, self.flags)
+        _align[b, THREADS](self.ids, self.nbr, self.nbr_count, self.hist_partner, self.hist_xi, self.hist_count,
+                           self.spare_int, self.spare_partner, self.spare_xi, n_live, t, self.flags)
+
+    def _forces_kernel(self, t: int, update_history: bool):
+        _forces[_blocks(self.n), THREADS](self.pos, self.vel, self.omega, self.species, self.ids, self.force,
+                                          self.torque, self.nbr, self.nbr_count, self.hist_partner, self.hist_xi,
+                                          self.wall_xi, self.props, self.pair_law, self.wall_law, self.scalars,
+                                          self.n, update_history, t, self.flags)
+
+    def _close_kernel(self, t: int, final: bool):
+        _close[_blocks(self.n), THREADS](self.vel, self.omega, self.force, self.torque, self.species, self.props,
+                                         self.scalars, self.n, t, final, self.flags)
+
+    def rebuild(self, n_live: int | None = None) -> int:
+        """Sort and rebuild now (growing the rows until every particle's neighbours fit); with
+        ``n_live`` < n the particles flagged in ``flag_of_id`` are dropped. Returns the attempts."""
+        n_live = self.n if n_live is None else int(n_live)
+        attempts = 0
+        while True:
+            t = self._next_step()
+            _reset[1, 1](self.flags, t, True)
+            self._rebuild_kernels(t, self.n, n_live)
+            attempts += 1
+            flags = self._flags()
+            self.n = n_live
+            if flags[OVERFLOW] == NEVER:
+                return attempts
+            self._grow(int(flags[MOST]))
+
+    def _grow(self, most: int):
+        """More neighbour and history slots (springs kept; the next rebuild realigns them)."""
+        old = self.neighbour_capacity
+        partner, xi, count = self.hist_partner, self.hist_xi, self.hist_count
+        self._allocate_rows(int(most * 1.25) + 2)
+        self.hist_partner[:old].copy_to_device(partner)
+        self.hist_xi[:old].copy_to_device(xi)
+        self.hist_count.copy_to_device(count)
+
+    def compute_forces(self, update_history: bool):
+        t = self._next_step()
+        _reset[1, 1](self.flags, t, False)
+        self._forces_kernel(t, update_history)
+
+    def half_kick(self):
+        self._close_kernel(-1, True)
+
+    def advance(self, n_steps: int, batch: int = 64) -> tuple[int, int, int]:
+        """Up to ``n_steps`` steps, as :func:`siloflow.engine.cpu.advance`: (status, steps done,
+        rebuilds). The host launches ``batch`` steps at a time and then reads the flags."""
+        first = self._t + 1
+        _reset[1, 1](self.flags, first, False)
+        b = _blocks(self.n)
+        launched = 0
+        while launched < n_steps:
+            for _ in range(min(batch, n_steps - launched)):
+                t = self._next_step()
+                _kick_drift[b, THREADS](self.pos, self.vel, self.omega, self.quat, self.force, self.torque,
+                                        self.pos_ref, self.species, self.props, self.scalars, self.n,
+                                        1 if launched == 0 else 2, t, self.flags)
+                self._rebuild_kernels(t, self.n, self.n)
+                self._forces_kernel(t, True)
+                launched += 1
+            self._close_kernel(t, launched == n_steps)
+            flags = self._flags()
+            rebuilds = int(flags[REBUILDS])
+            if flags[OVERFLOW] <= flags[BELOW] and flags[OVERFLOW] != NEVER:
+                return NEIGHBOUR_OVERFLOW, int(flags[OVERFLOW]) - first, rebuilds
+            if flags[BELOW] != NEVER:
+                return OUTLET, int(flags[BELOW]) - first + 1, rebuilds
+        return DONE, n_steps, rebuilds
+
+    def grow_and_rebuild(self) -> int:
+        """After NEIGHBOUR_OVERFLOW: grow the rows to the count the failed build saw, rebuild."""
+        self._grow(int(self._flags()[MOST]))
+        return self.rebuild()
+
+    # ---------------------------------------------------------------- editing
+    def _ids_on_device(self, ids: np.ndarray):
+        return cuda.to_device(np.ascontiguousarray(ids, dtype=np.int32))
+
+    def _flag_ids(self, ids_device, m: int, value: int):
+        _mark[_blocks(m), THREADS](ids_device, self.flag_of_id, value, m)
+
+    def _forget_flagged(self):
+        _forget[_blocks(self.n), THREADS](self.ids, self.hist_partner, self.hist_xi, self.hist_count, self.wall_xi,
+                                          self.flag_of_id, self.n)
+
+    def remove(self, ids: np.ndarray) -> int:
+        """Take out the particles with these (live, distinct) ids; returns the rebuild attempts."""
+        m = len(ids)
+        ids_device = self._ids_on_device(ids)
+        self._flag_ids(ids_device, m, 1)
+        self._forget_flagged()
+        attempts = self.rebuild(n_live=self.n - m)  # the flagged ones are sorted to the end and cut off
+        self._flag_ids(ids_device, m, 0)
+        return attempts
+
+    def relocate(self, ids: np.ndarray, positions: np.ndarray, velocities: np.ndarray) -> int:
+        m = len(ids)
+        ids_device = self._ids_on_device(ids)
+        self._flag_ids(ids_device, m, 1)
+        self._forget_flagged()
+        self._flag_ids(ids_device, m, 0)
+        _place[_blocks(m), THREADS](ids_device, cuda.to_device(np.ascontiguousarray(positions.T)),
+                                    cuda.to_device(np.ascontiguousarray(velocities.T)), self.slot_of, self.pos,
+                                    self.vel, self.omega, self.force, self.torque, self.species, self.props,
+                                    self.scalars, m)
+        return self.rebuild()
+
+    def set_species(self, ids: np.ndarray, species: np.ndarray):
+        """New species for these ids (the caller rebuilds the list)."""
+        m = len(ids)
+        _set_species[_blocks(m), THREADS](self._ids_on_device(ids), cuda.to_device(species.astype(np.int32)),
+                                          self.slot_of, self.species, m)
+
+    # ---------------------------------------------------------------- reading
+    def below_outlet(self) -> np.ndarray:
+        """Sorted ids of the particles whose centre is below the outlet."""
+        _reset[1, 1](self.flags, self._t, False)
+        _collect_below[_blocks(self.n), THREADS](self.pos, self.ids, self.n, self.outlet_z, self.below, self.flags)
+        count = int(self._flags()[COUNT])
+        return np.sort(self.below.copy_to_host()[:count])
+
+    def download(self, host, names):
+        """The named particle arrays (host field names: "pos", "species", …, "ids") into the
+        first n rows of the host state, in the device's slot order; "ids" also sets slot_of."""
+        n = self.n
+        for name in names:
+            value = getattr(self, name).copy_to_host()
+            getattr(host, name)[:n] = np.moveaxis(value, -1, 0)[:n] if value.ndim > 1 else value[:n]
+        if "ids" in names:
+            host.slot_of[:] = -1
+            host.slot_of[host.ids[:n]] = np.arange(n, dtype=np.int32)
+
+    def springs(self) -> tuple[np.ndarray, np.ndarray]:
+        """Every stored spring once: (M, 2) ids (i < j, sorted) and (M, 3) ξ as i sees it."""
+        empty = cuda.device_array((2, 0), np.int32)
+        _reset[1, 1](self.flags, self._t, False)
+        _collect_springs[_blocks(self.n), THREADS](self.ids, self.hist_partner, self.hist_xi, self.hist_count, self.n,
+                                                   empty, cuda.device_array((3, 0)), self.flags)
+        count = int(self._flags()[COUNT])
+        pairs = cuda.device_array((2, max(count, 1)), np.int32)
+        xi = cuda.device_array((3, max(count, 1)))
+        _reset[1, 1](self.flags, self._t, False)
+        _collect_springs[_blocks(self.n), THREADS](self.ids, self.hist_partner, self.hist_xi, self.hist_count, self.n,
+                                                   pairs, xi, self.flags)
+        pairs = pairs.copy_to_host()[:, :count].T.astype(np.int64)
+        xi = xi.copy_to_host()[:, :count].T
+        order = np.lexsort((pairs[:, 1], pairs[:, 0]))
+        return pairs[order], xi[order]
+
+    def rows(self) -> dict[str, np.ndarray]:
+        """The raw neighbour and history rows, (slots, cap) as stored (for tests and checks)."""
+        return {name: getattr(self, name).copy_to_host() for name in
+                ("ids", "nbr", "nbr_count", "hist_partner", "hist_xi", "hist_count")}
+
+
+def _packed_rows(ids: np.ndarray, n: int, cap: int, pairs: np.ndarray, springs: np.ndarray):
+    """History rows for the full list from springs given once per pair: the lower id's row gets
+    (j, ξ), the higher's (i, −ξ), packed from slot 0 in each row (the first rebuild aligns them).
+    Returns partner (slots, cap), ξ (slots, 3, cap) and the count per row."""
+    slot_of = np.full(int(ids.max(initial=0)) + 1, -1, np.int64)
+    slot_of[ids] = np.arange(n)
+    pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+    springs = np.asarray(springs, dtype=np.float64).reshape(-1, 3)
+    rows = np.concatenate([slot_of[pairs[:, 0]], slot_of[pairs[:, 1]]])
+    partner = np.concatenate([pairs[:, 1], pairs[:, 0]])
+    xi = np.concatenate([springs, -springs])
+    order = np.argsort(rows, kind="stable")
+    rows, partner, xi = rows[order], partner[order], xi[order]
+    count = np.bincount(rows, minlength=cap).astype(np.int32)
+    column = np.arange(rows.size) - np.repeat(np.cumsum(count) - count, count)
+    slots = int(count.max(initial=0))
+    out_partner = np.full((slots, cap), -1, np.int32)
+    out_xi = np.zeros((slots, 3, cap))
+    out_partner[column, rows] = partner
+    out_xi[column, :, rows] = xi
+    return out_partner, out_xi, count
