@@ -214,3 +214,41 @@ def test_the_device_check_script_runs_small_in_the_simulator(tmp_path):
     assert data["correctness"]["pairs"][0] == data["correctness"]["pairs"][1]
     assert [r["contacts"] for r in data["speed"]] == ["tiny (Y=120 MPa)", "paper (Y=120 GPa)"]
     assert all(r["gpu_psps"] > 0 and r["cpu_psps"] > 0 for r in data["speed"])
+
+
+PROTOCOL_RUN = """
+import sys
+from siloflow.experiments import SiloRun, config_from_dict
+from siloflow.experiments.config import R_B
+data = {"seed": 3, "particles": {"count": 24}, "silo": {"cylinder_radius": 3 * R_B, "orifice_radius": 1.6 * R_B},
+        "material": {"youngs_modulus": 1.2e5},
+        "protocol": {"gas_solid_fraction": 0.3, "settle_threshold": 1e-3, "settle_max_time": 0.03,
+                     "discharge_duration": 0.03},
+        "output": {"snapshot_interval": 0.01, "checkpoint_interval": 0.01}}
+SiloRun.create(config_from_dict(data, "micro", preset="tiny"), sys.argv[1], device=sys.argv[2]).run()
+"""
+
+
+@pytest.mark.slow
+def test_the_protocol_on_the_gpu_writes_what_the_cpu_writes(tmp_path):
+    """Gas, settling, size reduction, discharge, snapshots and checkpoints on the GPU backend
+    (simulated: 24 very soft particles, about two minutes), against the same run on the CPU."""
+    from siloflow.analysis import read_table
+    from siloflow.io import list_snapshots
+    env = dict(os.environ, NUMBA_ENABLE_CUDASIM="1")
+    for device in ("cpu", "gpu"):
+        result = subprocess.run([sys.executable, "-c", PROTOCOL_RUN, str(tmp_path / device), device], env=env,
+                                capture_output=True, text=True, timeout=1200)
+        assert result.returncode == 0, result.stderr[-3000:]
+    assert "device gpu" in (tmp_path / "gpu" / "log.txt").read_text()
+    for name in ("flow.csv", "settling.csv"):
+        cpu, gpu = read_table(tmp_path / "cpu" / name), read_table(tmp_path / "gpu" / name)
+        assert cpu.keys() == gpu.keys()
+        for key in cpu:
+            if np.asarray(cpu[key]).dtype.kind in "fi":
+                np.testing.assert_allclose(gpu[key], cpu[key], rtol=1e-9, atol=1e-12, err_msg=f"{name}: {key}")
+            else:  # phase names
+                assert list(gpu[key]) == list(cpu[key])
+    assert len(list_snapshots(tmp_path / "gpu" / "snapshots.h5")) == len(list_snapshots(tmp_path / "cpu" / "snapshots.h5"))
+    assert json.loads((tmp_path / "gpu" / "summary.json").read_text())["flow"] == \
+        json.loads((tmp_path / "cpu" / "summary.json").read_text())["flow"]

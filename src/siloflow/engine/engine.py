@@ -352,12 +352,6 @@ class Engine:
         else:
             cpu.compute_forces(self._arrays, self._params, self._n, update_history, numba.get_num_threads())
 
-    def _half_kick(self):
-        if self._gpu is not None:
-            self._gpu.half_kick()
-        else:
-            cpu.half_kick(self._arrays, self._params, self._n)
-
     def step(self, n_steps: int = 1, on_outlet=None) -> None:
         """Advance ``n_steps`` time steps.
 
@@ -377,13 +371,10 @@ class Engine:
                 status, done, rebuilds = cpu.advance(self._arrays, self._params, self._n, remaining,
                                                      numba.get_num_threads())
             self.rebuilds += rebuilds
-            if status == cpu.NEIGHBOUR_OVERFLOW:  # finish the step after growing the list
-                if self._gpu is not None:
-                    self.rebuilds += self._gpu.grow_and_rebuild()
-                else:
-                    self._rebuild()
+            if status == cpu.NEIGHBOUR_OVERFLOW:  # finish the step after growing the list (CPU only)
+                self._rebuild()
                 self._forces(update_history=True)
-                self._half_kick()
+                cpu.half_kick(self._arrays, self._params, self._n)
                 done += 1
             if done:
                 self._forces_from_half_step = True

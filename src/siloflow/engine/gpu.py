@@ -16,15 +16,17 @@ What differs from the CPU backend, and why
   exclusive prefix sum, scatter, then each cell's particles ordered by id, so the sorted order
   depends on the positions and ids only. Particle arrays and history rows are gathered into
   spare arrays, the list is built, and each history row is realigned by partner id.
-- **No host round trip per step.** The kick-drift kernel raises device flags (a particle moved
-  more than skin/2, a particle is below the outlet); every rebuild kernel returns at once unless
-  the flag names the current step, and every kernel returns once an earlier step has stopped the
-  batch. The host reads the flags once per batch of steps.
+- **No host round trip per step.** The host launches a batch of steps (two kernels each) and
+  then reads a few device flags. The kick-drift kernel raises NEED (a particle moved more than
+  skin/2 since the last build) and BELOW (a particle fell below the outlet) with the step's
+  number; every kernel of a later step returns at once, so the batch stops there. The host then
+  rebuilds the list (and finishes the step) or hands the particles to the caller, and goes on.
 
 Step t (velocity Verlet, the same scheme and half-kick arithmetic as the CPU backend):
-kick-drift(t) → [rebuild(t) if flagged] → forces(t). The closing half kick of a batch is its own
-kernel (a thread must not change its velocity while its neighbours read it); when a particle
-crossed the outlet at step t, the kick-drift of step t+1 applies only that closing half kick.
+kick-drift(t) → forces(t), with the rebuild between the two when NEED names step t. The closing
+half kick of a batch is its own kernel (a thread must not change its velocity while its
+neighbours read it); when a particle crossed the outlet at step t, the kick-drift of step t+1
+applies only that closing half kick.
 """
 
 from __future__ import annotations
@@ -38,7 +40,7 @@ from numba import cuda
 from ..geometry import silo as _silo
 from ..physics import contact as _contact
 from ..physics import rotation as _rotation
-from .cpu import DONE, GAMMA_N, GAMMA_T, K_N, K_T, MU, NEIGHBOUR_OVERFLOW, OUTLET
+from .cpu import DONE, GAMMA_N, GAMMA_T, K_N, K_T, MU, OUTLET
 
 contact_kinematics = cuda.jit(device=True)(_contact.contact_kinematics)
 contact_force = cuda.jit(device=True)(_contact.contact_force)
@@ -53,14 +55,16 @@ _kernel = cuda.jit(cache=not SIMULATED)
 _device = cuda.jit(device=True)
 
 # Device flags (int64). Steps are numbered by the host; "never" is a step that never comes.
-BELOW, OVERFLOW, REBUILD, MOST, REBUILDS, COUNT = range(6)
+# BELOW, NEED: the first step of the batch with a particle below the outlet / beyond skin/2;
+# OVERFLOW, MOST: a neighbour row did not fit, and the largest count; COUNT: a counter.
+BELOW, NEED, OVERFLOW, MOST, COUNT = range(5)
 N_FLAGS = 8
 NEVER = 2**62
 # Rows of the per-species table and entries of the scalar table.
 RADIUS, MASS, INV_MASS, INV_INERTIA = range(4)
 DT, GX, GY, GZ, SKIN, CELL, CYL_R, ORIFICE_R, OUTLET_Z, HAS_CYL, HAS_PLATE, CLAMP = range(12)
 N_SCALARS = 12
-# Grid (int64): cells along x, y, z and their number; grid origin and 1/edge (float64).
+# Grid (int64): cells along x, y, z and their number (the origin is the bounding box's low corner).
 NX, NY, NZ, N_CELLS = range(4)
 
 
@@ -77,13 +81,9 @@ def available() -> tuple[bool, str]:
 # --------------------------------------------------------------------------- device helpers
 @_device
 def _stopped(flags, t):
-    """Step t comes after the step that stopped the batch (outlet or neighbour overflow)."""
-    return t > flags[BELOW] or t > flags[OVERFLOW]
-
-
-@_device
-def _rebuilding(flags, t):
-    return flags[REBUILD] == t and not _stopped(flags, t)
+    """Step t comes after the step that stopped the batch (a particle below the outlet, or a
+    rebuild due)."""
+    return t > flags[BELOW] or t > flags[NEED]
 
 
 @_device
@@ -135,12 +135,12 @@ def _kick(i, vel, omega, force, torque, species, props, scalars):
 @_kernel
 def _kick_drift(pos, vel, omega, quat, force, torque, pos_ref, species, props, scalars, n, half_kicks, t, flags):
     """``half_kicks`` × (v += ½Δt F/m, ω += ½Δt T/I), then x += Δt v and q ← exp(½Δt ω) q; raises
-    REBUILD when the particle moved more than skin/2 since the last build and BELOW when it fell
-    below the outlet. Right after the step that raised BELOW: only that step's closing half kick."""
+    NEED when the particle moved more than skin/2 since the last build and BELOW when it fell
+    below the outlet. Right after a completed step that raised BELOW: only its closing half kick."""
     i = cuda.grid(1)
     if i >= n:
         return
-    if t == flags[BELOW] + 1 and flags[BELOW] < flags[OVERFLOW]:
+    if t == flags[BELOW] + 1 and flags[BELOW] < flags[NEED]:
         _kick(i, vel, omega, force, torque, species, props, scalars)
         return
     if _stopped(flags, t):
@@ -162,7 +162,7 @@ def _kick_drift(pos, vel, omega, quat, force, torque, pos_ref, species, props, s
     dz = pos[2, i] - pos_ref[2, i]
     half_skin = 0.5 * scalars[SKIN]
     if dx * dx + dy * dy + dz * dz > half_skin * half_skin:
-        flags[REBUILD] = t  # every writer writes the same value
+        cuda.atomic.min(flags, NEED, t)
     if pos[2, i] < scalars[OUTLET_Z]:
         cuda.atomic.min(flags, BELOW, t)
 
@@ -173,7 +173,7 @@ def _forces(pos, vel, omega, species, ids, force, torque, nbr, nbr_count, hist_p
     """Force and torque on particle i from all its neighbours and walls, plus gravity; with
     ``update_history`` its springs advance by Δt in place (slot q = neighbour q)."""
     i = cuda.grid(1)
-    if i >= n or _stopped(flags, t) or flags[OVERFLOW] == t:
+    if i >= n or _stopped(flags, t) or flags[NEED] == t:  # the host rebuilds first, then calls again
         return
     clamp = scalars[CLAMP] != 0.0
     spring_dt = scalars[DT] if update_history else 0.0
@@ -250,34 +250,31 @@ def _forces(pos, vel, omega, species, ids, force, torque, nbr, nbr_count, hist_p
 def _close(vel, omega, force, torque, species, props, scalars, n, t, final, flags):
     """The closing half kick of step t, the last of a batch, if that step completed and either a
     particle crossed the outlet in it or it is the last step asked for (``final``). t < 0: always
-    (finishing a step the host completed after growing the list)."""
+    (a step the host finished)."""
     i = cuda.grid(1)
     if i >= n:
         return
-    if t >= 0 and not (t < flags[OVERFLOW] and (flags[BELOW] == t or (final and flags[BELOW] == NEVER))):
+    if t >= 0 and not (t < flags[NEED] and (flags[BELOW] == t or (final and flags[BELOW] == NEVER))):
         return
     _kick(i, vel, omega, force, torque, species, props, scalars)
 
 
 @_kernel
-def _reset(flags, t, rebuild):
-    """Start a batch: nothing stopped, counters zero, and a rebuild at step t if asked."""
+def _reset(flags):
+    """Start a batch, a rebuild or a count: nothing stopped, nothing overflowed, counters zero."""
     if cuda.grid(1) == 0:
         flags[BELOW] = NEVER
-        flags[OVERFLOW] = NEVER
-        flags[REBUILD] = t if rebuild else -1
+        flags[NEED] = NEVER
+        flags[OVERFLOW] = 0
         flags[MOST] = 0
-        flags[REBUILDS] = 0
         flags[COUNT] = 0
 
 
 # --------------------------------------------------------------------------- the rebuild
 @_kernel
-def _clear_cells(cell_count, cell_fill, bounds, t, flags):
+def _clear_cells(cell_count, cell_fill, bounds):
     """Zero the cell counters (grid-stride: launched with one thread per particle)."""
     k = cuda.grid(1)
-    if not _rebuilding(flags, t):
-        return
     for c in range(k, cell_count.shape[0], cuda.gridsize(1)):
         cell_count[c] = 0
         cell_fill[c] = 0
@@ -288,10 +285,8 @@ def _clear_cells(cell_count, cell_fill, bounds, t, flags):
 
 
 @_kernel
-def _bounds(pos, n, bounds, t, flags):
+def _bounds(pos, n, bounds):
     """Bounding box of the first n centres: a tree reduction per block, one atomic per block."""
-    if not _rebuilding(flags, t):  # the same for every thread: the barriers below are reached by all
-        return
     lo = cuda.shared.array((3, THREADS), numba.float64)
     hi = cuda.shared.array((3, THREADS), numba.float64)
     i = cuda.grid(1)
@@ -328,11 +323,11 @@ def _grid(bounds, cell_size, max_cells):
 
 
 @_kernel
-def _assign_cells(pos, ids, cell_of, cell_count, removed, bounds, grid, scalars, n, max_cells, t, flags):
+def _assign_cells(pos, ids, cell_of, cell_count, removed, bounds, grid, scalars, n, max_cells):
     """Cell of each particle (x fastest); a particle being removed goes to one extra cell after
     the last, so that the sort puts it at the end."""
     i = cuda.grid(1)
-    if i >= n or not _rebuilding(flags, t):
+    if i >= n:
         return
     nx, ny, nz, h = _grid(bounds, scalars[CELL], max_cells)  # the same in every thread
     if i == 0:
@@ -353,11 +348,9 @@ def _assign_cells(pos, ids, cell_of, cell_count, removed, bounds, grid, scalars,
 
 
 @_kernel
-def _scan(cell_count, cell_start, grid, t, flags):
+def _scan(cell_count, cell_start, grid):
     """cell_start = exclusive prefix sum of cell_count over the cells and the extra cell (one
     block: each thread sums a run of cells, the run totals are scanned, each run is written)."""
-    if not _rebuilding(flags, t):
-        return
     items = grid[N_CELLS] + 1
     k = cuda.threadIdx.x
     run = (items + SCAN_THREADS - 1) // SCAN_THREADS
@@ -384,20 +377,18 @@ def _scan(cell_count, cell_start, grid, t, flags):
 
 
 @_kernel
-def _scatter(cell_of, cell_start, cell_fill, order, n, t, flags):
+def _scatter(cell_of, cell_start, cell_fill, order, n):
     i = cuda.grid(1)
-    if i >= n or not _rebuilding(flags, t):
+    if i >= n:
         return
     c = cell_of[i]
     order[cell_start[c] + cuda.atomic.add(cell_fill, c, 1)] = i
 
 
 @_kernel
-def _sort_cells(order, ids, cell_start, grid, t, flags):
+def _sort_cells(order, ids, cell_start, grid):
     """Within each cell, slots in ascending id (the scatter's order depends on thread timing).
     Grid-stride over the cells and the extra cell."""
-    if not _rebuilding(flags, t):
-        return
     for c in range(cuda.grid(1), grid[N_CELLS] + 1, cuda.gridsize(1)):
         first = cell_start[c]
         for k in range(first + 1, cell_start[c + 1]):
@@ -412,10 +403,10 @@ def _sort_cells(order, ids, cell_start, grid, t, flags):
 
 @_kernel
 def _gather(order, pos, vel, omega, force, torque, quat, species, ids, cell_of, hist_count, wall_xi, hist_partner,
-            hist_xi, spare_vec, spare_quat, spare_int, spare_wall, spare_partner, spare_xi, n, t, flags):
+            hist_xi, spare_vec, spare_quat, spare_int, spare_wall, spare_partner, spare_xi, n):
     """Slot k of the spares ← slot order[k]: particles, wall springs and history rows."""
     k = cuda.grid(1)
-    if k >= n or not _rebuilding(flags, t):
+    if k >= n:
         return
     src = order[k]
     for d in range(3):
@@ -441,10 +432,10 @@ def _gather(order, pos, vel, omega, force, torque, quat, species, ids, cell_of, 
 
 @_kernel
 def _put_back(spare_vec, spare_quat, spare_int, spare_wall, pos, vel, omega, force, torque, quat, species, ids,
-              cell_of, wall_xi, slot_of, n, n_live, t, flags):
+              cell_of, wall_xi, slot_of, n, n_live):
     """The gathered particles back in place; slots from n_live on are being removed."""
     k = cuda.grid(1)
-    if k >= n or not _rebuilding(flags, t):
+    if k >= n:
         return
     for d in range(3):
         pos[d, k] = spare_vec[0, d, k]
@@ -463,11 +454,11 @@ def _put_back(spare_vec, spare_quat, spare_int, spare_wall, pos, vel, omega, for
 
 
 @_kernel
-def _neighbours(pos, species, cell_of, cell_start, grid, nbr, nbr_count, pos_ref, props, scalars, n, t, flags):
+def _neighbours(pos, species, cell_of, cell_start, grid, nbr, nbr_count, pos_ref, props, scalars, n, flags):
     """Full list: every j ≠ i with |x_i − x_j| < r_i + r_j + skin, in cell order. A row that does
     not fit raises OVERFLOW (and MOST: the largest count)."""
     i = cuda.grid(1)
-    if i >= n or not _rebuilding(flags, t):
+    if i >= n:
         return
     nx = grid[NX]
     ny = grid[NY]
@@ -499,24 +490,22 @@ def _neighbours(pos, species, cell_of, cell_start, grid, nbr, nbr_count, pos_ref
     nbr_count[i] = min(count, cap)
     if count > cap:
         cuda.atomic.max(flags, MOST, count)
-        cuda.atomic.min(flags, OVERFLOW, t)
+        flags[OVERFLOW] = 1
     pos_ref[0, i] = x0
     pos_ref[1, i] = x1
     pos_ref[2, i] = x2
 
 
 @_kernel
-def _align(ids, nbr, nbr_count, hist_partner, hist_xi, hist_count, spare_int, spare_partner, spare_xi, n, t, flags):
+def _align(ids, nbr, nbr_count, hist_partner, hist_xi, hist_count, spare_int, spare_partner, spare_xi, n, flags):
     """History row k from its gathered old row: slot q gets the spring with neighbour q, found by
     partner id (none: partner −1, ξ = 0). After an overflow the old row is kept as it was (the
     list is rebuilt once it has grown)."""
     k = cuda.grid(1)
-    if k >= n or not _rebuilding(flags, t):
+    if k >= n:
         return
-    if k == 0:
-        flags[REBUILDS] += 1
     old = spare_int[3, k]
-    if flags[OVERFLOW] == t:
+    if flags[OVERFLOW] != 0:
         for h in range(old):
             hist_partner[h, k] = spare_partner[h, k]
             for d in range(3):
@@ -716,27 +705,26 @@ class GpuState:
     def _flags(self) -> np.ndarray:
         return self.flags.copy_to_host()
 
-    def _rebuild_kernels(self, t: int, n: int, n_live: int):
-        """The rebuild at step t (each kernel returns at once unless REBUILD names step t)."""
+    def _rebuild_kernels(self, n: int, n_live: int):
         b = _blocks(n)
-        _clear_cells[b, THREADS](self.cell_count, self.cell_fill, self.bounds, t, self.flags)
-        _bounds[b, THREADS](self.pos, n, self.bounds, t, self.flags)
+        _clear_cells[b, THREADS](self.cell_count, self.cell_fill, self.bounds)
+        _bounds[b, THREADS](self.pos, n, self.bounds)
         _assign_cells[b, THREADS](self.pos, self.ids, self.cell_of, self.cell_count, self.flag_of_id, self.bounds,
-                                  self.grid, self.scalars, n, self.max_cells, t, self.flags)
-        _scan[1, SCAN_THREADS](self.cell_count, self.cell_start, self.grid, t, self.flags)
-        _scatter[b, THREADS](self.cell_of, self.cell_start, self.cell_fill, self.order, n, t, self.flags)
-        _sort_cells[b, THREADS](self.order, self.ids, self.cell_start, self.grid, t, self.flags)
+                                  self.grid, self.scalars, n, self.max_cells)
+        _scan[1, SCAN_THREADS](self.cell_count, self.cell_start, self.grid)
+        _scatter[b, THREADS](self.cell_of, self.cell_start, self.cell_fill, self.order, n)
+        _sort_cells[b, THREADS](self.order, self.ids, self.cell_start, self.grid)
         _gather[b, THREADS](self.order, self.pos, self.vel, self.omega, self.force, self.torque, self.quat,
                             self.species, self.ids, self.cell_of, self.hist_count, self.wall_xi, self.hist_partner,
                             self.hist_xi, self.spare_vec, self.spare_quat, self.spare_int, self.spare_wall,
-                            self.spare_partner, self.spare_xi, n, t, self.flags)
+                            self.spare_partner, self.spare_xi, n)
         _put_back[b, THREADS](self.spare_vec, self.spare_quat, self.spare_int, self.spare_wall, self.pos, self.vel,
                               self.omega, self.force, self.torque, self.quat, self.species, self.ids, self.cell_of,
-                              self.wall_xi, self.slot_of, n, n_live, t, self.flags)
+                              self.wall_xi, self.slot_of, n, n_live)
         _neighbours[b, THREADS](self.pos, self.species, self.cell_of, self.cell_start, self.grid, self.nbr,
-                                self.nbr_count, self.pos_ref, self.props, self.scalars, n_live, t, self.flags)
+                                self.nbr_count, self.pos_ref, self.props, self.scalars, n_live, self.flags)
         _align[b, THREADS](self.ids, self.nbr, self.nbr_count, self.hist_partner, self.hist_xi, self.hist_count,
-                           self.spare_int, self.spare_partner, self.spare_xi, n_live, t, self.flags)
+                           self.spare_int, self.spare_partner, self.spare_xi, n_live, self.flags)
 
     def _forces_kernel(self, t: int, update_history: bool):
         _forces[_blocks(self.n), THREADS](self.pos, self.vel, self.omega, self.species, self.ids, self.force,
@@ -754,13 +742,12 @@ class GpuState:
         n_live = self.n if n_live is None else int(n_live)
         attempts = 0
         while True:
-            t = self._next_step()
-            _reset[1, 1](self.flags, t, True)
-            self._rebuild_kernels(t, self.n, n_live)
+            _reset[1, 1](self.flags)
+            self._rebuild_kernels(self.n, n_live)
             attempts += 1
             flags = self._flags()
             self.n = n_live
-            if flags[OVERFLOW] == NEVER:
+            if flags[OVERFLOW] == 0:
                 return attempts
             self._grow(int(flags[MOST]))
 
@@ -774,43 +761,48 @@ class GpuState:
         self.hist_count.copy_to_device(count)
 
     def compute_forces(self, update_history: bool):
-        t = self._next_step()
-        _reset[1, 1](self.flags, t, False)
-        self._forces_kernel(t, update_history)
+        _reset[1, 1](self.flags)
+        self._forces_kernel(self._next_step(), update_history)
 
     def half_kick(self):
         self._close_kernel(-1, True)
 
-    def advance(self, n_steps: int, batch: int = 64) -> tuple[int, int, int]:
+    def advance(self, n_steps: int, batch: int = 16) -> tuple[int, int, int]:
         """Up to ``n_steps`` steps, as :func:`siloflow.engine.cpu.advance`: (status, steps done,
-        rebuilds). The host launches ``batch`` steps at a time and then reads the flags."""
-        first = self._t + 1
-        _reset[1, 1](self.flags, first, False)
-        b = _blocks(self.n)
-        launched = 0
-        while launched < n_steps:
-            for _ in range(min(batch, n_steps - launched)):
+        rebuild attempts). Steps are launched ``batch`` at a time; after each batch the host reads
+        the flags, and a batch stopped by a due rebuild is resumed after it (never returns
+        NEIGHBOUR_OVERFLOW: the rebuild grows the rows itself)."""
+        done = 0
+        rebuilds = 0
+        half_kicks = 1
+        while done < n_steps:
+            _reset[1, 1](self.flags)
+            b = _blocks(self.n)
+            first = self._t + 1
+            count = min(batch, n_steps - done)
+            for k in range(count):
                 t = self._next_step()
                 _kick_drift[b, THREADS](self.pos, self.vel, self.omega, self.quat, self.force, self.torque,
                                         self.pos_ref, self.species, self.props, self.scalars, self.n,
-                                        1 if launched == 0 else 2, t, self.flags)
-                self._rebuild_kernels(t, self.n, self.n)
+                                        half_kicks if k == 0 else 2, t, self.flags)
                 self._forces_kernel(t, True)
-                launched += 1
-            self._close_kernel(t, launched == n_steps)
+            self._close_kernel(t, done + count == n_steps)
             flags = self._flags()
-            rebuilds = int(flags[REBUILDS])
-            if flags[OVERFLOW] <= flags[BELOW] and flags[OVERFLOW] != NEVER:
-                return NEIGHBOUR_OVERFLOW, int(flags[OVERFLOW]) - first, rebuilds
-            if flags[BELOW] != NEVER:
-                return OUTLET, int(flags[BELOW]) - first + 1, rebuilds
+            below, need = int(flags[BELOW]), int(flags[NEED])
+            if need <= below and need != NEVER:  # step `need` waits for the list
+                rebuilds += self.rebuild()
+                self.compute_forces(True)
+                done += need - first + 1
+                if below == need or done == n_steps:
+                    self.half_kick()
+                    return (OUTLET if below == need else DONE), done, rebuilds
+                half_kicks = 2
+                continue
+            if below != NEVER:
+                return OUTLET, done + below - first + 1, rebuilds
+            done += count
+            half_kicks = 2
         return DONE, n_steps, rebuilds
-
-    def grow_and_rebuild(self) -> int:
-        """After NEIGHBOUR_OVERFLOW: grow the rows to the count the failed build saw, rebuild."""
-        self._grow(int(self._flags()[MOST]))
-        return self.rebuild()
-
     # ---------------------------------------------------------------- editing
     def _ids_on_device(self, ids: np.ndarray):
         return cuda.to_device(np.ascontiguousarray(ids, dtype=np.int32))
@@ -853,7 +845,7 @@ class GpuState:
     # ---------------------------------------------------------------- reading
     def below_outlet(self) -> np.ndarray:
         """Sorted ids of the particles whose centre is below the outlet."""
-        _reset[1, 1](self.flags, self._t, False)
+        _reset[1, 1](self.flags)
         _collect_below[_blocks(self.n), THREADS](self.pos, self.ids, self.n, self.outlet_z, self.below, self.flags)
         count = int(self._flags()[COUNT])
         return np.sort(self.below.copy_to_host()[:count])
@@ -872,13 +864,13 @@ class GpuState:
     def springs(self) -> tuple[np.ndarray, np.ndarray]:
         """Every stored spring once: (M, 2) ids (i < j, sorted) and (M, 3) ξ as i sees it."""
         empty = cuda.device_array((2, 0), np.int32)
-        _reset[1, 1](self.flags, self._t, False)
+        _reset[1, 1](self.flags)
         _collect_springs[_blocks(self.n), THREADS](self.ids, self.hist_partner, self.hist_xi, self.hist_count, self.n,
                                                    empty, cuda.device_array((3, 0)), self.flags)
         count = int(self._flags()[COUNT])
         pairs = cuda.device_array((2, max(count, 1)), np.int32)
         xi = cuda.device_array((3, max(count, 1)))
-        _reset[1, 1](self.flags, self._t, False)
+        _reset[1, 1](self.flags)
         _collect_springs[_blocks(self.n), THREADS](self.ids, self.hist_partner, self.hist_xi, self.hist_count, self.n,
                                                    pairs, xi, self.flags)
         pairs = pairs.copy_to_host()[:, :count].T.astype(np.int64)
