@@ -107,7 +107,7 @@ def dense_bed(n: int, cache: Path, settle_time: float, log) -> Bed:
     """The settled benchmark bed of n particles when cached or small; otherwise copies of the
     20,000-particle one stacked 1.5 r_b apart, settled on the GPU for ``settle_time``."""
     if n <= BLOCK or (cache / "bench" / f"bed-{n}-seed1.npz").exists():
-        return settled_bed(n, cache, log=log, device="gpu" if n > BLOCK else "cpu")
+        return settled_bed(n, cache, log=log)  # cached, or made from a lattice on the CPU
     problem = BenchProblem.standard()
     block = settled_bed(BLOCK, cache, log=log)
     top = np.quantile(block.positions[:, 2], 0.995)
