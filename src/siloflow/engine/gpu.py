@@ -626,6 +626,7 @@ class GpuState:
         self.max_cells = 2 * cap + 64
         self._t = 0
         self.flags = cuda.to_device(np.zeros(N_FLAGS, np.int64))
+        self._host_flags = cuda.pinned_array(N_FLAGS, np.int64)  # read once per batch, never reallocated
         self._upload_params(params)
         rows = lambda a: cuda.to_device(np.ascontiguousarray(np.moveaxis(a, 0, -1)))  # noqa: E731  (cap, …) → (…, cap)
         self.pos, self.vel, self.omega = rows(host.pos), rows(host.vel), rows(host.omega)
@@ -703,7 +704,7 @@ class GpuState:
         return self._t
 
     def _flags(self) -> np.ndarray:
-        return self.flags.copy_to_host()
+        return self.flags.copy_to_host(self._host_flags)
 
     def _rebuild_kernels(self, n: int, n_live: int):
         b = _blocks(n)
