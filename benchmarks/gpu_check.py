@@ -33,7 +33,7 @@ import numpy as np
 from siloflow import Engine, Material
 from siloflow.experiments import config_from_dict
 from siloflow.experiments.bench import (BLOCK, BenchProblem, Bed, default_cache, discharging_bed, settle,
-                                        settled_bed, time_steps)
+                                        settled_bed, stacked_blocks, time_steps)
 
 PAPER_DT = 6.3e-7
 CHECKPOINTS = (1, 10, 100, 1000, 2000)
@@ -77,30 +77,10 @@ def correctness(n: int, steps: int, cache: Path, log) -> dict:
                       "cpu_cpu_one_ulp": largest_difference(cpu, twin)})
         log(f"correctness after {mark} steps: {trace[-1]}")
     c_cpu, c_gpu = cpu.contacts(), gpu.contacts()
-    rows = gpu._gpu.rows()
     return {"n": n, "steps": steps, "trace": trace,
             "pairs": [len(c_cpu.pairs), len(c_gpu.pairs)], "walls": [len(c_cpu.wall_pairs), len(c_gpu.wall_pairs)],
             "particles": [cpu.n, gpu.n], "rebuilds": [cpu.rebuilds, gpu.rebuilds],
-            "spring_antisymmetry": spring_antisymmetry(rows)}
-
-
-def spring_antisymmetry(rows: dict) -> float:
-    """Largest |ξ_ij + ξ_ji| over the GPU's two copies of each spring (m), vectorised."""
-    ids, count, partner, xi = rows["ids"], rows["hist_count"], rows["hist_partner"], rows["hist_xi"]
-    slots, cap = partner.shape
-    used = (np.arange(slots)[:, None] < count[None, :]) & (partner >= 0)
-    q, k = np.nonzero(used)
-    own, other = ids[k].astype(np.int64), partner[q, k].astype(np.int64)
-    values = xi[q, :, k]
-    key = own * (ids.max() + 1) + other
-    mirror = other * (ids.max() + 1) + own
-    order = np.argsort(key)
-    where = np.searchsorted(key[order], mirror)
-    where = np.minimum(where, len(order) - 1)
-    found = key[order][where] == mirror
-    if not found.all():
-        return math.inf
-    return float(np.abs(values + values[order][where]).max(initial=0.0))
+            "spring_antisymmetry": gpu._gpu.spring_copies()[0]}
 
 
 def dense_bed(n: int, cache: Path, settle_time: float, log) -> Bed:
@@ -108,15 +88,7 @@ def dense_bed(n: int, cache: Path, settle_time: float, log) -> Bed:
     20,000-particle one stacked 1.5 r_b apart, settled on the GPU for ``settle_time``."""
     if n <= BLOCK or (cache / "bench" / f"bed-{n}-seed1.npz").exists():
         return settled_bed(n, cache, log=log)  # cached, or made from a lattice on the CPU
-    problem = BenchProblem.standard()
-    block = settled_bed(BLOCK, cache, log=log)
-    top = np.quantile(block.positions[:, 2], 0.995)
-    keep = block.positions[:, 2] <= top
-    copies = math.ceil(n / keep.sum())
-    pos = np.concatenate([block.positions[keep] + [0, 0, k * (top + 1.5 * problem.big_radius)]
-                          for k in range(copies)])[:n]
-    radii = np.concatenate([block.radii[keep]] * copies)[:n]
-    engine = engine_for(Bed(pos, radii), "gpu")
+    engine = engine_for(stacked_blocks(settled_bed(BLOCK, cache, log=log), n), "gpu")
     settle(engine, settle_time, log=log)
     return Bed(engine.positions, engine.radii)
 

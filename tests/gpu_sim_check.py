@@ -87,22 +87,8 @@ def contact_sets(a: Engine, b: Engine) -> dict:
 
 def antisymmetry(engine: Engine) -> float:
     """Largest |ξ_ij + ξ_ji| over the GPU's two copies of each spring, relative to the largest |ξ|."""
-    rows = engine._gpu.rows()
-    ids, count = rows["ids"], rows["hist_count"]
-    copies = {}
-    for slot in range(engine.n):
-        for h in range(count[slot]):
-            partner = rows["hist_partner"][h, slot]
-            if partner >= 0:
-                copies[(int(ids[slot]), int(partner))] = rows["hist_xi"][h, :, slot]
-    worst, largest = 0.0, 1e-300
-    for (i, j), xi in copies.items():
-        other = copies.get((j, i))
-        if other is None:
-            return float("inf")  # one side lost its copy
-        worst = max(worst, float(np.abs(xi + other).max()))
-        largest = max(largest, float(np.abs(xi).max()))
-    return worst / largest
+    worst, largest = engine._gpu.spring_copies()
+    return worst / max(largest, 1e-300)
 
 
 # 1. step by step in a closed silo, then with the orifice open

@@ -423,29 +423,25 @@ class Engine:
 
     def remove(self, ids) -> None:
         """Take particles out (their contacts are forgotten on both sides)."""
-        if self._gpu is not None:
-            ids = self._checked_ids(ids)
-            if ids.size:
-                self.removed_mass += float(self.species_table.mass[self._species_of_id[ids]].sum())
-                self.removed_count += ids.size
-                self._alive[ids] = False
-                self.rebuilds += self._gpu.remove(ids)
-                self._n -= ids.size
-                self._stale()
+        ids = self._checked_ids(ids)
+        if ids.size == 0:
             return
-        slots = self._slots_of(ids)
-        if slots.size == 0:
+        self.removed_mass += float(self.species_table.mass[self._species_of_id[ids]].sum())
+        self.removed_count += ids.size
+        self._alive[ids] = False
+        if self._gpu is not None:
+            self.rebuilds += self._gpu.remove(ids)
+            self._n -= ids.size
+            self._stale()
             return
         a = self._arrays
+        slots = a.slot_of[ids]
         self._forget(slots)
-        self.removed_mass += float(self.species_table.mass[a.species[slots]].sum())
-        self.removed_count += slots.size
         keep = np.ones(self._n, bool)
         keep[slots] = False
         a.order[: self._n] = np.r_[np.flatnonzero(keep), slots]  # the removed go last, then are cut off
         cpu.permute(a, self._n)
-        a.slot_of[a.ids[self._n - slots.size: self._n]] = -1
-        self._alive[a.ids[self._n - slots.size: self._n]] = False
+        a.slot_of[ids] = -1
         self._n = int(keep.sum())
         if self._n:
             self._rebuild()
@@ -546,7 +542,7 @@ class Engine:
                      orientations=state.orientations, dt=state.dt, skin=skin, gravity=gravity, threads=threads,
                      force_dt=True, neighbour_capacity=state.neighbour_capacity,
                      ids=state.ids)
-        a, n = engine._arrays, engine._n
+        a = engine._arrays
         slots = a.slot_of[np.asarray(state.ids)]
         a.quat[slots] = state.orientations  # as stored, not renormalised
         a.force[slots] = state.forces

@@ -145,14 +145,10 @@ def _kick_drift(pos, vel, omega, quat, force, torque, pos_ref, species, props, s
         return
     if _stopped(flags, t):
         return
-    s = species[i]
+    for _ in range(half_kicks):
+        _kick(i, vel, omega, force, torque, species, props, scalars)
     dt = scalars[DT]
-    a = 0.5 * dt * props[INV_MASS, s]
-    b = 0.5 * dt * props[INV_INERTIA, s]
     for d in range(3):
-        for _ in range(half_kicks):
-            vel[d, i] += a * force[d, i]
-            omega[d, i] += b * torque[d, i]
         pos[d, i] += dt * vel[d, i]
     q = advance_quaternion(quat[0, i], quat[1, i], quat[2, i], quat[3, i], omega[0, i], omega[1, i], omega[2, i], dt)
     for d in range(4):
@@ -879,10 +875,24 @@ class GpuState:
         order = np.lexsort((pairs[:, 1], pairs[:, 0]))
         return pairs[order], xi[order]
 
-    def rows(self) -> dict[str, np.ndarray]:
-        """The raw neighbour and history rows, (slots, cap) as stored (for tests and checks)."""
-        return {name: getattr(self, name).copy_to_host() for name in
-                ("ids", "nbr", "nbr_count", "hist_partner", "hist_xi", "hist_count")}
+    def spring_copies(self) -> tuple[float, float]:
+        """(largest |ξ_ij + ξ_ji| over the two copies of each stored spring, largest |ξ|), in m;
+        the first is inf when a spring has lost its other copy. A check of the full list."""
+        ids, count = self.ids.copy_to_host()[: self.n].astype(np.int64), self.hist_count.copy_to_host()[: self.n]
+        partner = self.hist_partner.copy_to_host()[:, : self.n].astype(np.int64)
+        xi = self.hist_xi.copy_to_host()[:, :, : self.n]
+        used = (np.arange(partner.shape[0])[:, None] < count[None, :]) & (partner >= 0)
+        q, k = np.nonzero(used)
+        if q.size == 0:
+            return 0.0, 0.0
+        values = xi[q, :, k]
+        base = ids.max() + 1
+        key, mirror = ids[k] * base + partner[q, k], partner[q, k] * base + ids[k]
+        order = np.argsort(key)
+        where = np.minimum(np.searchsorted(key[order], mirror), len(order) - 1)
+        if not np.all(key[order][where] == mirror):
+            return math.inf, float(np.abs(values).max())
+        return float(np.abs(values + values[order][where]).max()), float(np.abs(values).max())
 
 
 def _packed_rows(ids: np.ndarray, n: int, cap: int, pairs: np.ndarray, springs: np.ndarray):

@@ -200,19 +200,24 @@ def settled_bed(n: int, cache: Path | None = None, seed: int = 1, threads: int |
         radii = rng.choice(problem.species.radii, n)
         max_time = 1.5
     else:
-        block = settled_bed(BLOCK, cache, seed, threads, log, device)
-        block_pos, block_radii = block.positions, block.radii
-        top = np.quantile(block_pos[:, 2], 0.995)
-        keep = block_pos[:, 2] <= top
-        block_pos, block_radii = block_pos[keep], block_radii[keep]
-        copies = int(math.ceil(n / len(block_pos)))
-        pos = np.concatenate([block_pos + [0.0, 0.0, k * (top + 1.5 * r_b)] for k in range(copies)])[:n]
-        radii = np.concatenate([block_radii] * copies)[:n]
+        stack = stacked_blocks(settled_bed(BLOCK, cache, seed, threads, log, device), n)
+        pos, radii = stack.positions, stack.radii
         max_time = 0.5
     engine = problem.engine(Bed(pos, radii), threads, device=device)
     settle(engine, max_time, log=log)
     _store(path, positions=engine.positions, radii=engine.radii, stamp=stamp)
     return Bed(engine.positions, engine.radii)
+
+
+def stacked_blocks(block: Bed, n: int) -> Bed:
+    """n particles from copies of ``block`` (without its 0.5 % highest particles) stacked 1.5 r_b
+    apart, from the plate up: a dense bed, not yet settled."""
+    r_b = BenchProblem.standard().big_radius
+    top = np.quantile(block.positions[:, 2], 0.995)
+    keep = block.positions[:, 2] <= top
+    copies = int(math.ceil(n / keep.sum()))
+    pos = np.concatenate([block.positions[keep] + [0.0, 0.0, k * (top + 1.5 * r_b)] for k in range(copies)])[:n]
+    return Bed(pos, np.concatenate([block.radii[keep]] * copies)[:n])
 
 
 def discharging_bed(n: int, cache: Path | None = None, seed: int = 1, threads: int | None = None,
