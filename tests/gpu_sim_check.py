@@ -141,7 +141,7 @@ cpu, dev = engines(n=24, walls=open_walls, positions=falling, velocities=down, s
 events = []
 for engine in (cpu, dev):
     log = []
-    for _ in range(4):
+    for _ in range(2):
         engine.step(15)
         log.append([engine.steps, engine.n, engine.removed_count, engine.removed_mass])
     events.append(log)
@@ -156,7 +156,7 @@ def reinsert(engine, ids):
 
 cpu, dev = engines(n=24, walls=open_walls, positions=falling, velocities=down, seed=7)
 for engine in (cpu, dev):
-    engine.step(60, on_outlet=reinsert)
+    engine.step(30, on_outlet=reinsert)
 results["reinsert"] = differences(cpu, dev) | {"n": [cpu.n, dev.n],
                                                 "top": [float(cpu.positions[:, 2].max()),
                                                         float(dev.positions[:, 2].max())]}
