@@ -37,15 +37,18 @@ def test_small_capacities_grow_without_losing_contacts(rng):
 
 
 def test_result_does_not_depend_on_thread_count(rng):
+    """1 thread, 2 threads, and the tuner, whose trials switch between them every few dozen steps."""
     if numba.config.NUMBA_NUM_THREADS < 2:
         pytest.skip("needs 2 threads")
     seed = rng.integers(1 << 30)
-    one = settling_silo(np.random.default_rng(seed), threads=1)
-    two = settling_silo(np.random.default_rng(seed), threads=2)
-    one.step(1500)
-    two.step(1500)
-    for a, b in zip(state(one), state(two)):
-        np.testing.assert_array_equal(a, b)
+    one, two, tuned = (settling_silo(np.random.default_rng(seed), threads=t) for t in (1, 2, None))
+    for engine in (one, two, tuned):
+        engine.step(1500)
+    assert one.thread_steps == {1: 1500} and two.thread_steps == {2: 1500}
+    assert sorted(tuned.thread_steps) == [1, 2] and sum(tuned.thread_steps.values()) == 1500
+    for engine in (two, tuned):
+        for a, b in zip(state(one), state(engine)):
+            np.testing.assert_array_equal(a, b)
 
 
 def test_settling_bed_stays_inside_closed_silo(rng):

@@ -123,6 +123,8 @@ def test_a_run_killed_mid_discharge_resumes_to_the_same_final_state(finished, tm
     for name in a.ARRAYS:
         np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
     assert a.steps == b.steps and a.removed_mass == b.removed_mass
+    summary = json.loads((directory / "summary.json").read_text())  # both sessions' steps, each counted once
+    assert summary["threads"]["steps_by_threads"] == {"1": a.steps}
     assert len(list_snapshots(directory / "snapshots.h5")) == len(list_snapshots(reference_dir / "snapshots.h5"))
     last = [read_snapshot(d / "snapshots.h5") for d in (reference_dir, directory)]
     np.testing.assert_array_equal(last[0].position, last[1].position)
@@ -152,6 +154,11 @@ def test_cli_info_config_and_vtu_export(finished, tmp_path, capsys):
     text = capsys.readouterr().out
     assert "phase      done" in text and "settle_monodisperse settled True" in text
     assert f"flow rows  {summary['flow']['rows']}" in text
+    threads = summary["threads"]  # every step is accounted to the thread count it ran on
+    assert threads["device"] == "cpu" and sum(threads["steps_by_threads"].values()) == summary["steps"]
+    assert "threads    chosen while running; steps by thread count" in text and f"{threads['layer']} layer" in text
+    log = (directory / "log.txt").read_text()
+    assert "CPU threads: chosen while running" in log and "of the steps" in log
     assert main(["config", "--preset", "paper"]) == 0
     assert "count = 393216" in capsys.readouterr().out
     out = tmp_path / "last.vtu"

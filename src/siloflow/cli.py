@@ -13,7 +13,7 @@ from pathlib import Path
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
-from . import DEVICES, __version__
+from . import DEVICES, __version__, resolve_device, threading_info
 from .experiments import PRESETS, CheckpointError, ConfigError, RunError, SiloRun, load_config, run_directory_info
 from .io import is_liggghts_dump, list_snapshots, nearest_snapshot, read_snapshot, snapshot_to_vtu
 
@@ -114,7 +114,39 @@ def _cmd_run(args) -> int:
     return 0
 
 
+def _machine_info(as_json: bool) -> int:
+    import numba
+
+    t = threading_info()
+    try:
+        gpu = f"{resolve_device('gpu')} visible"
+    except ValueError as error:
+        gpu = str(error).removeprefix("device = 'gpu': ")
+    if as_json:
+        print(json.dumps({"siloflow": __version__, "numba": numba.__version__, **t, "gpu": gpu}, indent=2))
+        return 0
+    print(f"siloflow   {__version__} (Numba {numba.__version__})")
+    print(f"threading  {t['layer']} layer, wait policy {t['wait_policy']}")
+    print(f"CPU        {t['cores']} cores; an engine chooses 1 to {t['cores']} threads by timing its steps "
+          "(--threads N fixes it)")
+    print(f"GPU        {gpu}")
+    return 0
+
+
+def _thread_line(threads: dict) -> str:
+    if threads.get("device") != "cpu":
+        return f"on the {threads.get('device')}"
+    steps = threads["steps_by_threads"]
+    total = max(sum(steps.values()), 1)
+    shares = ", ".join(f"{k}: {100 * v / total:.0f} %" for k, v in sorted(steps.items(), key=lambda kv: -kv[1]))
+    asked = f"{threads['threads_asked']} asked for" if threads["threads_asked"] else "chosen while running"
+    return (f"{asked}; steps by thread count {shares or '-'} ({threads['layer']} layer, "
+            f"wait policy {threads['wait_policy']})")
+
+
 def _cmd_info(args) -> int:
+    if args.directory is None:
+        return _machine_info(args.json)
     info = run_directory_info(args.directory)
     config = info["config"]
     status = info.get("status", {})
@@ -127,6 +159,8 @@ def _cmd_info(args) -> int:
     if status:
         print(f"phase      {status.get('phase')} at t = {status.get('time', 0):.5g} s, {status.get('particles')} "
               "particles")
+    if "threads" in status:
+        print(f"threads    {_thread_line(status['threads'])}")
     print(f"flow rows  {info['flow_rows']}")
     print(f"snapshots  {len(info.get('snapshots', []))}" + (f" ({info['snapshots_error']})"
                                                              if "snapshots_error" in info else ""))
@@ -314,15 +348,17 @@ def parser() -> argparse.ArgumentParser:
     run.add_argument("--preset", choices=sorted(PRESETS), help="start from a preset")
     run.add_argument("--out", type=Path, help="run directory")
     run.add_argument("--resume", nargs="?", const=True, metavar="DIR", help="continue the run in DIR (or --out)")
-    run.add_argument("--threads", type=_threads, help="CPU threads (default: all cores)")
+    run.add_argument("--threads", type=_threads,
+                     help="CPU threads (default: chosen while running, by timing the steps on 1 to all cores)")
     run.add_argument("--device", choices=DEVICES, help="cpu, gpu or auto (default: numerics.device of the config, "
                                                        "cpu); a run may resume on the other device")
     run.add_argument("--force", action="store_true", help="overwrite an existing run in --out")
     run.add_argument("--plain", action="store_true", help="plain log lines instead of a progress bar")
     run.set_defaults(func=_cmd_run)
 
-    info = sub.add_parser("info", help="what a run directory holds: phase, summary, snapshots")
-    info.add_argument("directory", type=Path)
+    info = sub.add_parser("info", help="what a run directory holds: phase, summary, snapshots, threads; "
+                                       "without a directory: this machine's threading and devices")
+    info.add_argument("directory", type=Path, nargs="?")
     info.add_argument("--json", action="store_true", help="also print everything as JSON")
     info.set_defaults(func=_cmd_info)
 
@@ -377,7 +413,7 @@ def parser() -> argparse.ArgumentParser:
                                          "(optionally side by side with LIGGGHTS)")
     bench.add_argument("--sizes", type=_sizes, default=[20_000, 100_000], help="particles, e.g. 20000,100k")
     bench.add_argument("--steps", type=int, default=2000, help="timed steps per phase (default 2000)")
-    bench.add_argument("--threads", type=_threads, help="siloflow's CPU threads (default: all cores)")
+    bench.add_argument("--threads", type=_threads, help="siloflow's CPU threads (default: chosen while running)")
     bench.add_argument("--device", choices=DEVICES, default="cpu", help="where siloflow runs (default cpu)")
     bench.add_argument("--peer", choices=["liggghts"], help="also run the same problem in this code")
     bench.add_argument("--ranks", type=_threads, default=2, help="MPI ranks of the peer (default 2)")

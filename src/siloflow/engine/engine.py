@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import time
 import warnings
 from dataclasses import dataclass
 
@@ -13,8 +14,10 @@ import numpy as np
 from ..geometry.silo import Silo
 from ..physics.parameters import ContactTable, Material
 from ..physics.species import SpeciesTable
+from .._threading import available_cores
 from . import cpu
 from .state import Arrays, Params, allocate, grow_neighbours, memory_bytes
+from .tuning import ThreadTuner
 
 GRAVITY = (0.0, 0.0, -10.0)  # m/s^2, the paper's g along −z
 DEVICES = ("cpu", "gpu", "auto")
@@ -137,7 +140,9 @@ class Engine:
     dt                  time step, s; default t_c/50 of the fastest contact (SPEC §3).
     skin                Verlet skin, m; default 0.2 × the smallest radius.
     gravity             m/s^2.
-    threads             Numba threads (default: all cores).
+    threads             CPU threads; default None: chosen while the engine runs, by timing its
+                        steps on 1 … all cores (:mod:`siloflow.engine.tuning`). The results do
+                        not depend on the thread count.
     force_dt            allow dt > t_c/5.
     neighbour_capacity  initial neighbour slots per particle (each with its contact-spring slot);
                         grows by itself when a particle needs more. The GPU's rows list every
@@ -203,6 +208,8 @@ class Engine:
         if threads is not None and not (1 <= int(threads) <= numba.config.NUMBA_NUM_THREADS):
             raise ValueError(f"threads = {threads!r} must be between 1 and {numba.config.NUMBA_NUM_THREADS}")
         self.threads = None if threads is None else int(threads)
+        self._tuner = ThreadTuner(available_cores()) if threads is None else None
+        self.thread_steps: dict[int, int] = {}  # CPU steps run on each thread count
         self._r_max = r_max
         self._base_params = dict(
             radius=species_table.radii, mass=species_table.mass, inv_mass=1.0 / species_table.mass,
@@ -319,11 +326,14 @@ class Engine:
         return self._params.outlet_z
 
     # ----------------------------------------------------------------- stepping
-    def _threads(self):
-        if self.threads is not None:
-            numba.set_num_threads(self.threads)
-        else:
-            numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
+    @property
+    def threads_used(self) -> int:
+        """The CPU threads the engine steps with now: ``threads``, or the count its tuner chose."""
+        return self.threads if self._tuner is None else self._tuner.best
+
+    def _threads(self, count: int | None = None) -> int:
+        numba.set_num_threads(count or self.threads_used)
+        return numba.get_num_threads()
 
     def _rebuild(self):
         """Rebuild the neighbour list, growing its rows until every particle's neighbours fit."""
@@ -337,6 +347,7 @@ class Engine:
         """The CPU's sort and list (the GPU engine's host copy uses it to read contacts). Returns
         the attempts."""
         attempts = 0
+        self._threads()
         while True:
             most = cpu.rebuild(self._arrays, self._params, self._n)
             attempts += 1
@@ -350,7 +361,7 @@ class Engine:
             self._gpu.compute_forces(update_history)
             self._stale()
         else:
-            cpu.compute_forces(self._arrays, self._params, self._n, update_history, numba.get_num_threads())
+            cpu.compute_forces(self._arrays, self._params, self._n, update_history, self._threads())
 
     def step(self, n_steps: int = 1, on_outlet=None) -> None:
         """Advance ``n_steps`` time steps.
@@ -361,21 +372,14 @@ class Engine:
         """
         if int(n_steps) != n_steps or n_steps < 0:
             raise ValueError(f"n_steps = {n_steps!r} must be a non-negative integer")
-        self._threads()
         remaining = int(n_steps)
         while remaining > 0 and self._n > 0:
             if self._gpu is not None:
                 status, done, rebuilds = self._gpu.advance(remaining)
                 self._stale()
             else:
-                status, done, rebuilds = cpu.advance(self._arrays, self._params, self._n, remaining,
-                                                     numba.get_num_threads())
+                status, done, rebuilds = self._advance_cpu(remaining)
             self.rebuilds += rebuilds
-            if status == cpu.NEIGHBOUR_OVERFLOW:  # finish the step after growing the list (CPU only)
-                self._rebuild()
-                self._forces(update_history=True)
-                cpu.half_kick(self._arrays, self._params, self._n)
-                done += 1
             if done:
                 self._forces_from_half_step = True
             self.steps += done
@@ -384,6 +388,24 @@ class Engine:
                 ids = self._below_outlet()
                 if ids.size:
                     (on_outlet or Engine.remove)(self, ids)
+
+    def _advance_cpu(self, remaining: int) -> tuple[int, int, int]:
+        """Up to ``remaining`` steps on the CPU, with the thread count (and for no more steps
+        than) the tuner's current segment asks for; its wall time goes back to the tuner."""
+        n = self._n
+        threads, steps = (self.threads, remaining) if self._tuner is None else self._tuner.plan(n)
+        steps = min(steps, remaining)
+        start = time.perf_counter()
+        status, done, rebuilds = cpu.advance(self._arrays, self._params, n, steps, self._threads(threads))
+        if status == cpu.NEIGHBOUR_OVERFLOW:  # finish the step after growing the list
+            self._rebuild()
+            self._forces(update_history=True)
+            cpu.half_kick(self._arrays, self._params, n)
+            done += 1
+        if self._tuner is not None:
+            self._tuner.record(done, float(done) * n, time.perf_counter() - start)
+        self.thread_steps[threads] = self.thread_steps.get(threads, 0) + done
+        return status, done, rebuilds
 
     @property
     def time(self) -> float:

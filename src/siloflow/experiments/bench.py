@@ -30,7 +30,6 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-import numba
 import numpy as np
 
 from ..engine import Engine, resolve_device
@@ -282,7 +281,7 @@ def run_siloflow(beds: dict[str, Bed], steps: int, threads: int | None = None, d
         psps, wall, rebuilds, n_end = time_steps(engine, steps, chunk=max(steps // 10, 1))
         rows.append(dict(code="siloflow", device=engine.device, phase=phase, n=bed.n, psps=psps, wall_s=wall,
                          steps=steps, rebuilds=rebuilds, particles=(n0 + n_end) / 2, particles_end=n_end,
-                         workers=engine.threads or numba.get_num_threads(), contacts_per_particle=contacts,
+                         workers=engine.threads_used, contacts_per_particle=contacts,
                          kinetic_energy=_kinetic(engine), memory_mib=engine.memory_bytes / 2**20,
                          peak_rss_mib=_peak_rss_mib()))
     return rows

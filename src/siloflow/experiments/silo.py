@@ -30,6 +30,7 @@ import numpy as np
 
 from ..analysis.flow import fit_slope, read_table, summarize_flow
 from ..analysis.surface import free_surface, slab_solid_fraction
+from .._threading import threading_info
 from ..engine import Engine, resolve_device
 from ..io.snapshots import SnapshotWriter, check_file, list_snapshots
 from .checkpoint import checkpoints, latest_checkpoint, write_checkpoint
@@ -96,6 +97,7 @@ class SiloRun:
         self.snapshot_rows = round(config.output.snapshot_interval / interval) if config.output.snapshot_interval else 0
         self.reporter = reporter or _Silent()
         self._snapshots: SnapshotWriter | None = None
+        self._thread_steps_seen: dict[int, int] = {}
 
     # ------------------------------------------------------------------ creating / resuming
     @classmethod
@@ -166,6 +168,7 @@ class SiloRun:
                 snapshots.rename(damaged)
                 run._log(f"{error}: kept as {damaged.name}; later snapshots go to a new file")
         run._log(f"resumed from {path.name} (phase {state['phase']}, t = {engine.time:.6g} s) on the {engine.device}")
+        run._log_threads()
         return run
 
     @classmethod
@@ -199,6 +202,7 @@ class SiloRun:
                                    gravity=(0.0, 0.0, -config.numerics.gravity), threads=threads,
                                    skin=config.numerics.skin, device=_check_device(device or config.numerics.device))
         state["wall_time"] = 0.0  # the branch's own stepping; the bed's is in the bed's directory
+        state["thread_steps"] = {}
         run = cls(directory, config, engine, state, threads, reporter, device)
         (directory / "config.toml").write_text(config.to_toml())
         _write_json(directory / "resolved.json", config.resolved())
@@ -210,6 +214,7 @@ class SiloRun:
             run._snapshots.keep_first(state["snapshots"])
         run._log(f"branched from the settled bed {bed} ({path.name}): R = {config.silo.orifice_radius:.4g} m, "
                  f"outlet {config.protocol.outlet_mode}")
+        run._log_threads()
         run._checkpoint()
         return run
 
@@ -228,6 +233,28 @@ class SiloRun:
             f.write(f"{stamp} {message}\n")
         self.reporter.event(message)
 
+    def thread_report(self) -> dict:
+        """How the run steps: the device; on the CPU the threading layer, its wait policy, the
+        thread count asked for (None: chosen while running) and the steps run on each count
+        over the whole run (resumed sessions included)."""
+        if self.engine.device != "cpu":
+            return {"device": self.engine.device}
+        steps = dict(self.state.get("thread_steps", {}))
+        for count, n in self.engine.thread_steps.items():
+            steps[str(count)] = steps.get(str(count), 0) + n - self._thread_steps_seen.get(count, 0)
+        self.state["thread_steps"] = steps
+        self._thread_steps_seen = dict(self.engine.thread_steps)
+        info = threading_info()
+        return {"device": "cpu", "layer": info["layer"], "wait_policy": info["wait_policy"], "cores": info["cores"],
+                "threads_asked": self.engine.threads, "threads_now": self.engine.threads_used, "steps_by_threads": steps}
+
+    def _log_threads(self) -> None:
+        t = self.thread_report()
+        if t["device"] == "cpu":
+            how = (f"{t['threads_asked']} (asked for)" if t["threads_asked"] else
+                   f"chosen while running by timing the steps (1 to {t['cores']})")
+            self._log(f"CPU threads: {how}; {t['layer']} threading layer, wait policy {t['wait_policy']}")
+
     def _snapshot(self) -> None:
         e = self.engine
         particles, tables = snapshot_arrays(e, self.config.output.snapshot_contacts)
@@ -238,6 +265,7 @@ class SiloRun:
         self.state["snapshots"] += 1
 
     def _checkpoint(self) -> None:
+        self.thread_report()  # brings state["thread_steps"] up to date
         self.state["rng"] = self.rng.bit_generator.state
         write_checkpoint(self.directory / "checkpoints", self.engine.state(), self.state,
                          keep=self.config.output.keep_checkpoints)
@@ -245,7 +273,7 @@ class SiloRun:
     def _status(self, **values) -> None:
         _write_json(self.directory / "status.json", {"phase": self.state["phase"], "time": self.engine.time,
                                                       "steps": self.engine.steps, "particles": self.engine.n,
-                                                      **values})
+                                                      "threads": self.thread_report(), **values})
 
     # ------------------------------------------------------------------ protocol
     def _gas(self) -> None:
@@ -259,6 +287,7 @@ class SiloRun:
                              threads=self.threads, force_dt=c.numerics.force_dt, device=self.device)
         self._log(f"granular gas: {c.particles.count} particles of r = {c.gas_radius:.4g} m up to "
                   f"z = {positions[:, 2].max():.3g} m")
+        self._log_threads()
 
     def _energies(self) -> tuple[float, float, float]:
         energy = self.engine.energy()
@@ -386,7 +415,7 @@ class SiloRun:
         return {"flow": flow, "settling": self.state["settling"],
                 "discharged_mass": self.state["mass_out"],
                 "particles_left": self.engine.n, "simulated_time": self.engine.time, "steps": self.engine.steps,
-                "wall_time": self.state["wall_time"],
+                "wall_time": self.state["wall_time"], "threads": self.thread_report(),
                 "t_d": c.resolved()["t_d"], "orifice_radius": c.silo.orifice_radius,
                 "cylinder_radius": c.silo.cylinder_radius, "outlet_mode": c.protocol.outlet_mode}
 
@@ -432,6 +461,12 @@ class SiloRun:
                                                for k in ("W_f", "W_r") if k in flow))
             else:
                 self._log("done: no steady flow window found")
+            if summary["threads"]["device"] == "cpu":
+                steps = summary["threads"]["steps_by_threads"]
+                total = max(sum(steps.values()), 1)
+                self._log("stepped on " + ", ".join(f"{k} thread{'s' if k != '1' else ''} for {100 * v / total:.0f} %"
+                                                    for k, v in sorted(steps.items(), key=lambda kv: -kv[1]))
+                          + " of the steps")
             return summary
         finally:
             self.reporter.stop()
