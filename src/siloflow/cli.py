@@ -6,6 +6,7 @@ import argparse
 import contextlib
 import json
 import math
+import os
 import sys
 import time
 from pathlib import Path
@@ -436,6 +437,9 @@ def main(argv=None) -> int:
         again = "run the same command again" if args.command == "reproduce" else "`siloflow run --resume DIR`"
         print(f"siloflow: interrupted; continue with {again}", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # the reader of the output went away (e.g. `| head`): not an error
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # so that the exit flush is quiet
+        return 0
 
 
 if __name__ == "__main__":

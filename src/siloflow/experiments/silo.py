@@ -233,20 +233,26 @@ class SiloRun:
             f.write(f"{stamp} {message}\n")
         self.reporter.event(message)
 
-    def thread_report(self) -> dict:
-        """How the run steps: the device; on the CPU the threading layer, its wait policy, the
-        thread count asked for (None: chosen while running) and the steps run on each count
-        over the whole run (resumed sessions included)."""
-        if self.engine.device != "cpu":
-            return {"device": self.engine.device}
-        steps = dict(self.state.get("thread_steps", {}))
+    def _count_thread_steps(self) -> dict:
+        """``state["thread_steps"]`` (steps run on each CPU thread count over the whole run,
+        resumed sessions included) brought up to date with the engine's own count; returns it."""
+        steps = self.state.setdefault("thread_steps", {})
         for count, n in self.engine.thread_steps.items():
             steps[str(count)] = steps.get(str(count), 0) + n - self._thread_steps_seen.get(count, 0)
-        self.state["thread_steps"] = steps
         self._thread_steps_seen = dict(self.engine.thread_steps)
+        return steps
+
+    def thread_report(self) -> dict:
+        """How the run steps: the device; on the CPU the threading layer, its wait policy, the
+        cores, the thread count asked for (None: chosen while running), the count in use and
+        the steps run on each count."""
+        steps = self._count_thread_steps()
+        if self.engine.device != "cpu":
+            return {"device": self.engine.device}
         info = threading_info()
         return {"device": "cpu", "layer": info["layer"], "wait_policy": info["wait_policy"], "cores": info["cores"],
-                "threads_asked": self.engine.threads, "threads_now": self.engine.threads_used, "steps_by_threads": steps}
+                "threads_asked": self.engine.threads, "threads_now": self.engine.threads_used,
+                "steps_by_threads": dict(steps)}
 
     def _log_threads(self) -> None:
         t = self.thread_report()
@@ -265,7 +271,7 @@ class SiloRun:
         self.state["snapshots"] += 1
 
     def _checkpoint(self) -> None:
-        self.thread_report()  # brings state["thread_steps"] up to date
+        self._count_thread_steps()
         self.state["rng"] = self.rng.bit_generator.state
         write_checkpoint(self.directory / "checkpoints", self.engine.state(), self.state,
                          keep=self.config.output.keep_checkpoints)
