@@ -20,6 +20,7 @@ environment is restored afterwards (child processes do not inherit the wait poli
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 from pathlib import Path
@@ -58,9 +59,10 @@ def cgroup_cpu_limit(root: str | Path = "/sys/fs/cgroup") -> float | None:
         return None
 
 
+@functools.cache
 def available_cores() -> int:
     """Threads worth running: Numba's thread count (the CPUs this process may run on, or
-    ``NUMBA_NUM_THREADS``), capped by the cgroup's CPU quota."""
+    ``NUMBA_NUM_THREADS``), capped by the cgroup's CPU quota (read once per process)."""
     cores = numba.config.NUMBA_NUM_THREADS
     limit = cgroup_cpu_limit()
     if limit is not None:

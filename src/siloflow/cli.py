@@ -15,7 +15,8 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
 from . import DEVICES, __version__, resolve_device, threading_info
-from .experiments import PRESETS, CheckpointError, ConfigError, RunError, SiloRun, load_config, run_directory_info
+from .experiments import (PRESETS, CheckpointError, ConfigError, RunError, SiloRun, load_config, run_directory_info,
+                          thread_shares)
 from .io import is_liggghts_dump, list_snapshots, nearest_snapshot, read_snapshot, snapshot_to_vtu
 
 
@@ -137,9 +138,7 @@ def _machine_info(as_json: bool) -> int:
 def _thread_line(threads: dict) -> str:
     if threads.get("device") != "cpu":
         return f"on the {threads.get('device')}"
-    steps = threads["steps_by_threads"]
-    total = max(sum(steps.values()), 1)
-    shares = ", ".join(f"{k}: {100 * v / total:.0f} %" for k, v in sorted(steps.items(), key=lambda kv: -kv[1]))
+    shares = ", ".join(f"{k}: {share:.0f} %" for k, share in thread_shares(threads["steps_by_threads"]))
     asked = f"{threads['threads_asked']} asked for" if threads["threads_asked"] else "chosen while running"
     return (f"{asked}; steps by thread count {shares or '-'} ({threads['layer']} layer, "
             f"wait policy {threads['wait_policy']})")

@@ -70,8 +70,7 @@ class ThreadTuner:
         self.rates: dict[int, float] = {}       # particle-steps per second, last measured
         self._round: list[tuple[int, bool]] = []  # trials to run: (threads, counted)
         self._trials: dict[int, list[float]] = {}  # this round: threads → [particle-steps, seconds]
-        if len(self.candidates) > 1:
-            self._new_round(warm_up=True)
+        self._new_round(warm_up=True)
         self._exploit = EXPLOIT_SECONDS
         self._exploit_seconds = self._exploit
         self._segment: _Segment | None = None
@@ -95,6 +94,8 @@ class ThreadTuner:
         return least if rate is None else max(least, int(seconds * rate / n))
 
     def _new_round(self, warm_up: bool = False) -> None:
+        if len(self.candidates) == 1:
+            return
         order = [self.best] + [t for t in reversed(self.candidates) if t != self.best]
         self._round = ([(t, False) for t in order] if warm_up else []) + [(t, True) for t in order * 2]
 
@@ -110,8 +111,7 @@ class ThreadTuner:
         if segment.seconds > 0 and segment.particle_steps > 0:
             self.rates[segment.threads] = segment.particle_steps / segment.seconds
         if not segment.trial:
-            if len(self.candidates) > 1:
-                self._new_round()
+            self._new_round()
             return
         if segment.counted:
             total = self._trials.setdefault(segment.threads, [0.0, 0.0])

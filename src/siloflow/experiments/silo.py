@@ -97,7 +97,7 @@ class SiloRun:
         self.snapshot_rows = round(config.output.snapshot_interval / interval) if config.output.snapshot_interval else 0
         self.reporter = reporter or _Silent()
         self._snapshots: SnapshotWriter | None = None
-        self._thread_steps_seen: dict[int, int] = {}
+        self._thread_steps_before = dict(state.get("thread_steps", {}))
 
     # ------------------------------------------------------------------ creating / resuming
     @classmethod
@@ -234,12 +234,12 @@ class SiloRun:
         self.reporter.event(message)
 
     def _count_thread_steps(self) -> dict:
-        """``state["thread_steps"]`` (steps run on each CPU thread count over the whole run,
-        resumed sessions included) brought up to date with the engine's own count; returns it."""
-        steps = self.state.setdefault("thread_steps", {})
+        """``state["thread_steps"]``, the steps run on each CPU thread count over the whole run
+        (the sessions before this one, from the checkpoint, and this engine's), brought up to date."""
+        steps = dict(self._thread_steps_before)
         for count, n in self.engine.thread_steps.items():
-            steps[str(count)] = steps.get(str(count), 0) + n - self._thread_steps_seen.get(count, 0)
-        self._thread_steps_seen = dict(self.engine.thread_steps)
+            steps[str(count)] = steps.get(str(count), 0) + n
+        self.state["thread_steps"] = steps
         return steps
 
     def thread_report(self) -> dict:
@@ -468,11 +468,9 @@ class SiloRun:
             else:
                 self._log("done: no steady flow window found")
             if summary["threads"]["device"] == "cpu":
-                steps = summary["threads"]["steps_by_threads"]
-                total = max(sum(steps.values()), 1)
-                self._log("stepped on " + ", ".join(f"{k} thread{'s' if k != '1' else ''} for {100 * v / total:.0f} %"
-                                                    for k, v in sorted(steps.items(), key=lambda kv: -kv[1]))
-                          + " of the steps")
+                shares = thread_shares(summary["threads"]["steps_by_threads"])
+                self._log("stepped on " + ", ".join(f"{k} thread{'s' if k != '1' else ''} for {share:.0f} %"
+                                                    for k, share in shares) + " of the steps")
             return summary
         finally:
             self.reporter.stop()
@@ -481,6 +479,12 @@ class SiloRun:
 DISCHARGE_KEYS = {"silo": ("orifice_radius",), "protocol": ("discharge_duration", "outlet_mode"),
                   "output": ("snapshot_interval", "keep_checkpoints", "snapshot_contacts"),
                   "measurements": ("surface_window", "bulk_slab_offset", "bulk_slab_thickness", "steady_blocks")}
+
+
+def thread_shares(steps_by_threads: dict) -> list[tuple[str, float]]:
+    """(thread count, % of the steps) from a run's ``steps_by_threads``, the largest share first."""
+    total = max(sum(steps_by_threads.values()), 1)
+    return [(k, 100 * v / total) for k, v in sorted(steps_by_threads.items(), key=lambda kv: -kv[1])]
 
 
 def _check_device(device: str) -> str:
