@@ -56,7 +56,8 @@ def column(n, rng, top=0.011, spacing=0.0185, jitter=1e-3):
 def engines(n=40, seed=3, walls=Silo(cylinder_radius=0.04, orifice_radius=0.018), **kw):
     rng = np.random.default_rng(seed)
     args = dict(species=rng.integers(0, TABLE.count, n), species_table=TABLE, material=MATERIAL, walls=walls,
-                velocities=rng.normal(0, 0.3, (n, 3)), angular_velocities=rng.normal(0, 5.0, (n, 3)), skin=0.002)
+                velocities=rng.normal(0, 0.3, (n, 3)), angular_velocities=rng.normal(0, 5.0, (n, 3)), skin=0.002,
+                health_checks=False)  # dense columns with deep overlaps: the kernels, not the physics
     args.update(kw)
     positions = args.pop("positions", None)
     positions = column(n, rng) if positions is None else positions
@@ -108,7 +109,7 @@ results["engine"] = {"device": dev.device, "memory_bytes": dev.memory_bytes, "ca
 # 2. a checkpoint of each device continues on the other, and on its own device exactly
 for name, source in (("gpu", dev), ("cpu", cpu)):
     state = source.state()
-    kw = dict(species_table=TABLE, material=MATERIAL, walls=source.walls, skin=source.skin)
+    kw = dict(species_table=TABLE, material=MATERIAL, walls=source.walls, skin=source.skin, health_checks=False)
     on_cpu = Engine.from_state(state, **kw)
     on_gpu = Engine.from_state(state, device="gpu", **kw)
     restored = {"cpu": on_cpu, "gpu": on_gpu}

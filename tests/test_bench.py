@@ -209,9 +209,9 @@ def test_cli_bench_json_and_errors(cache, capsys, monkeypatch):
     assert "settled bed" in captured.out and "liggghts" not in captured.out
     for argv, message in ((["bench", "--sizes", "0"], "'0' is not a number of particles"),
                           (["bench", "--sizes", "ten"], "'ten' is not a number of particles")):
-        with pytest.raises(SystemExit):
-            cli.main(argv)
-        assert message in capsys.readouterr().err
+        assert cli.main(argv) == 2  # a usage error: one line, as every refusal
+        (line,) = capsys.readouterr().err.strip().splitlines()
+        assert message in line
     assert cli.main(["bench", "--sizes", str(N), "--steps", "0"]) == 2
     assert "steps = 0 must be a positive integer" in capsys.readouterr().err
     monkeypatch.setattr(peer, "find_liggghts", lambda: (failing, failing))

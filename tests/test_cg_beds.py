@@ -67,13 +67,13 @@ def siloflow_bed(tmp_path_factory):
             break
     directory = tmp_path_factory.mktemp("bed")
     masses = species.mass
-    writer = SnapshotWriter(directory / "snapshots.h5", {
+    writer = SnapshotWriter(directory / "snapshots", {
         "config": tomli_w.dumps({"silo": {"cylinder_radius": cylinder, "outlet_depth": 4 * r_b}}),
         "resolved": json.dumps({"species": {"radius": list(species.radius), "mass": list(masses)}})})
     particles, tables = snapshot_arrays(engine)
     for k, phase in enumerate(["settle_polydisperse", "discharge", "discharge", "discharge"]):
         writer.append(engine.time + 0.1 * k, engine.steps + k, phase, particles, **tables)
-    snapshot = read_snapshot(directory / "snapshots.h5", -1)
+    snapshot = read_snapshot(directory / "snapshots", -1)
     frame = frame_from_snapshot(snapshot, masses[snapshot.species], species.radius)
     return directory, frame, cylinder
 

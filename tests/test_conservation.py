@@ -38,7 +38,7 @@ def test_momentum_conserved_without_walls_and_gravity(rng):
     vel = rng.normal(0, 0.3, (n, 3))
     omega = rng.normal(0, 30, (n, 3))
     engine = sf.Engine(pos, radii=radii, species_table=species, material=sf.Material(youngs_modulus=1.2e8),
-                       velocities=vel, angular_velocities=omega, gravity=(0, 0, 0))
+                       velocities=vel, angular_velocities=omega, gravity=(0, 0, 0), health_checks=False)
 
     def momenta():
         m = engine.masses[:, None]

@@ -249,6 +249,6 @@ def test_the_protocol_on_the_gpu_writes_what_the_cpu_writes(tmp_path):
                 np.testing.assert_allclose(gpu[key], cpu[key], rtol=1e-9, atol=1e-12, err_msg=f"{name}: {key}")
             else:  # phase names
                 assert list(gpu[key]) == list(cpu[key])
-    assert len(list_snapshots(tmp_path / "gpu" / "snapshots.h5")) == len(list_snapshots(tmp_path / "cpu" / "snapshots.h5"))
+    assert len(list_snapshots(tmp_path / "gpu" / "snapshots")) == len(list_snapshots(tmp_path / "cpu" / "snapshots"))
     assert json.loads((tmp_path / "gpu" / "summary.json").read_text())["flow"] == \
         json.loads((tmp_path / "cpu" / "summary.json").read_text())["flow"]

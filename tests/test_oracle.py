@@ -18,7 +18,7 @@ def silo_engine(rng, n=300, orifice_open=True, clamp_normal=False, species=None,
     omega = rng.normal(0, 20.0, (n, 3))
     material = sf.Material(youngs_modulus=1.2e8, clamp_normal=clamp_normal)
     return sf.Engine(pos, radii=radii, species_table=species, material=material, walls=walls, velocities=vel,
-                     angular_velocities=omega, **kw)
+                     angular_velocities=omega, health_checks=False, **kw)  # a cube of deep overlaps, cut by the walls
 
 
 def by_key(rows):

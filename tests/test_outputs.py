@@ -1,7 +1,9 @@
 """Outputs and their readers: gas, free surface, flow analysis, snapshots, VTU, checkpoints."""
 
+import dataclasses
 import math
 
+import h5py
 import meshio
 import numpy as np
 import pytest
@@ -10,8 +12,8 @@ from scipy.spatial import cKDTree
 from siloflow import EngineState
 from siloflow.analysis import block_average, free_surface, slab_solid_fraction, steady_window, summarize_flow
 from siloflow.experiments import CheckpointError, drop_on_pile, granular_gas, read_checkpoint, write_checkpoint
-from siloflow.experiments.checkpoint import latest_checkpoint
-from siloflow.io import SnapshotWriter, list_snapshots, read_snapshot, snapshot_to_vtu
+from siloflow.experiments.checkpoint import latest_checkpoint, set_aside
+from siloflow.io import SnapshotSeries, SnapshotWriter, list_snapshots, read_snapshot, snapshot_to_vtu
 
 R_B = 1 / 64
 
@@ -110,7 +112,7 @@ def random_snapshot(rng, n=50, m=80, k=10):
 
 
 def test_snapshots_round_trip_with_contacts(tmp_path, rng):
-    path = tmp_path / "snapshots.h5"
+    path = tmp_path / "snapshots"
     writer = SnapshotWriter(path, {"config": "x = 1"})
     written = []
     for k in range(3):
@@ -118,6 +120,7 @@ def test_snapshots_round_trip_with_contacts(tmp_path, rng):
         writer.append(0.1 * k, 100 * k, "discharge", particles, contacts, walls)
         written.append((particles, contacts, walls))
     writer.append(0.3, 300, "done", written[0][0])
+    assert sorted(p.name for p in path.iterdir()) == [f"{k:06d}.h5" for k in range(4)]  # one file each
     assert [e["time"] for e in list_snapshots(path)] == [0.0, 0.1, 0.2, 0.3]
     for k, (particles, contacts, walls) in enumerate(written):
         s = read_snapshot(path, k)
@@ -130,18 +133,44 @@ def test_snapshots_round_trip_with_contacts(tmp_path, rng):
     assert read_snapshot(path).contacts is None
     writer.keep_first(2)
     assert len(list_snapshots(path)) == 2
-    with pytest.raises(ValueError, match="out of range"):
+    with pytest.raises(ValueError, match="is not in .* holds 2: 0 to 1"):
         read_snapshot(path, 5)
     (tmp_path / "junk.h5").write_bytes(b"not hdf5")
     with pytest.raises(ValueError, match="unreadable HDF5"):
         read_snapshot(tmp_path / "junk.h5")
+    # a damaged file in a series is left out (and named); the others still read
+    (path / "000002.h5").write_bytes(b"garbage")
+    series = SnapshotSeries(path)
+    assert [e["index"] for e in series.list()] == [0, 1] and "000002.h5" in series.damaged[0]
+
+
+def test_snapshots_of_the_earlier_single_file_format_still_read(tmp_path, rng):
+    """Runs written before kept every snapshot in one snapshots.h5 (format version 1)."""
+    particles, contacts, walls = random_snapshot(rng)
+    with h5py.File(tmp_path / "snapshots.h5", "w") as f:
+        f.attrs["format"], f.attrs["version"], f.attrs["config"] = "siloflow.snapshots", 1, "x = 1"
+        root = f.create_group("snapshots")
+        for k in range(2):
+            g = root.create_group(f"{k:06d}")
+            g.attrs["time"], g.attrs["step"], g.attrs["phase"] = 0.5 * k, 10 * k, "discharge"
+            for name, value in particles.items():
+                g.create_dataset(name, data=value)
+            for table, ref in (("contacts", contacts), ("wall_contacts", walls)):
+                for name, value in ref.items():
+                    g.create_dataset(f"{table}/{name}", data=value)
+    for source in (tmp_path, tmp_path / "snapshots.h5"):  # the run directory or the file
+        assert [(e["index"], e["time"]) for e in list_snapshots(source)] == [(0, 0.0), (1, 0.5)]
+        s = read_snapshot(source, -1)
+        assert s.index == 1 and s.step == 10
+        np.testing.assert_array_equal(s.position, particles["position"])
+        np.testing.assert_array_equal(s.contacts.force, contacts["force"])
 
 
 def test_vtu_export_reads_back(tmp_path, rng):
     particles, contacts, walls = random_snapshot(rng)
     contacts["pair"] = np.sort(rng.choice(particles["id"], (80, 2)), axis=1)
-    SnapshotWriter(tmp_path / "s.h5").append(0.5, 5, "discharge", particles, contacts, walls)
-    snapshot = read_snapshot(tmp_path / "s.h5")
+    SnapshotWriter(tmp_path / "s").append(0.5, 5, "discharge", particles, contacts, walls)
+    snapshot = read_snapshot(tmp_path / "s")
     files = snapshot_to_vtu(snapshot, tmp_path / "s.vtu", tmp_path / "c.vtu")
     assert [f.name for f in files] == ["s.vtu", "c.vtu"]
     mesh = meshio.read(tmp_path / "s.vtu")
@@ -184,5 +213,11 @@ def test_checkpoints_round_trip_and_damage_is_refused(tmp_path, rng):
     with pytest.raises(CheckpointError, match="checkpoint .*checkpoint-000000000300.npz"):
         read_checkpoint(files[-1])
     path, state, run, refused = latest_checkpoint(tmp_path)
-    assert path == files[0] and run["steps"] == 200 and len(refused) == 1 and "000300" in refused[0]
+    assert path == files[0] and run["steps"] == 200 and [r[0] for r in refused] == [files[-1]]
+    assert "000300" in refused[0][1] and files[-1].exists()  # looking changes nothing
+    set_aside(refused[0][0])
     assert (tmp_path / "checkpoint-000000000300.npz.corrupt").exists()
+    bad = dataclasses.replace(states[0], steps=400, velocities=np.full_like(states[0].velocities, np.nan))
+    with pytest.raises(CheckpointError, match="step 400 not written: velocities holds a value that is not finite"):
+        write_checkpoint(tmp_path, bad, {"phase": "discharge"}, keep=2)
+    assert not list(tmp_path.glob("*400*"))

@@ -42,7 +42,7 @@ def finished(tmp_path_factory):
 def test_the_protocol_runs_in_order_and_each_phase_does_its_job(finished):
     directory, run, summary = finished
     config = run.config
-    for name in ("config.toml", "resolved.json", "settling.csv", "flow.csv", "snapshots.h5", "summary.json",
+    for name in ("config.toml", "resolved.json", "settling.csv", "flow.csv", "snapshots", "summary.json",
                  "status.json", "log.txt"):
         assert (directory / name).exists(), name
     settling = read_table(directory / "settling.csv")
@@ -52,10 +52,10 @@ def test_the_protocol_runs_in_order_and_each_phase_does_its_job(finished):
         ratio = settling["ratio"][settling["phase"] == phase]
         assert ratio[-1] < config.protocol.settle_threshold and np.all(ratio[:-1] >= config.protocol.settle_threshold)
         assert summary["settling"][phase]["settled"]
-    snapshots = list_snapshots(directory / "snapshots.h5")
+    snapshots = list_snapshots(directory / "snapshots")
     assert [s["phase"] for s in snapshots[:3]] == ["settle_monodisperse", "settle_monodisperse",
                                                    "settle_polydisperse"]
-    gas, settled, reduced = (read_snapshot(directory / "snapshots.h5", k) for k in range(3))
+    gas, settled, reduced = (read_snapshot(directory / "snapshots", k) for k in range(3))
     assert np.all(gas.radius == R_B) and np.all(settled.radius == R_B)
     counts = np.bincount(reduced.species, minlength=7)
     assert np.all(counts > 30) and reduced.radius.min() == pytest.approx(9 / 16 * R_B)
@@ -69,7 +69,7 @@ def test_the_protocol_runs_in_order_and_each_phase_does_its_job(finished):
 def test_mass_is_conserved_at_every_row_in_remove_mode(finished):
     directory, run, _ = finished
     flow = read_table(directory / "flow.csv")
-    total = float(np.sum(run.species.mass[read_snapshot(directory / "snapshots.h5", 2).species]))
+    total = float(np.sum(run.species.mass[read_snapshot(directory / "snapshots", 2).species]))
     np.testing.assert_allclose(flow["mass_in_silo"] + flow["mass_out"], total, rtol=1e-12)
     assert flow["mass_out"][-1] > 0 and np.all(np.diff(flow["mass_out"]) >= -1e-12)
     np.testing.assert_allclose(np.cumsum(flow["W_f"]) * (flow["t"][1] - flow["t"][0]), flow["mass_out"], rtol=1e-9)
@@ -125,8 +125,8 @@ def test_a_run_killed_mid_discharge_resumes_to_the_same_final_state(finished, tm
     assert a.steps == b.steps and a.removed_mass == b.removed_mass
     summary = json.loads((directory / "summary.json").read_text())  # both sessions' steps, each counted once
     assert summary["threads"]["steps_by_threads"] == {"1": a.steps}
-    assert len(list_snapshots(directory / "snapshots.h5")) == len(list_snapshots(reference_dir / "snapshots.h5"))
-    last = [read_snapshot(d / "snapshots.h5") for d in (reference_dir, directory)]
+    assert len(list_snapshots(directory / "snapshots")) == len(list_snapshots(reference_dir / "snapshots"))
+    last = [read_snapshot(d / "snapshots") for d in (reference_dir, directory)]
     np.testing.assert_array_equal(last[0].position, last[1].position)
     np.testing.assert_array_equal(last[0].contacts.force, last[1].contacts.force)
 
@@ -138,6 +138,7 @@ def test_a_damaged_newest_checkpoint_falls_back_to_the_previous_one(finished, tm
     shutil.copytree(reference_dir, directory)
     newest = sorted((directory / "checkpoints").glob("checkpoint-*.npz"))[-1]
     newest.write_bytes(newest.read_bytes()[:1000])
+    (directory / "summary.json").unlink()  # as if killed just before the end
     resumed = SiloRun.resume(directory)
     assert "refused checkpoint" in (directory / "log.txt").read_text()
     assert (directory / "checkpoints" / (newest.name + ".corrupt")).exists()
@@ -163,7 +164,7 @@ def test_cli_info_config_and_vtu_export(finished, tmp_path, capsys):
     assert "count = 393216" in capsys.readouterr().out
     out = tmp_path / "last.vtu"
     assert main(["export-vtu", str(directory), "--out", str(out), "--contacts"]) == 0
-    last = read_snapshot(directory / "snapshots.h5")
+    last = read_snapshot(directory / "snapshots")
     mesh = meshio.read(out)
     np.testing.assert_array_equal(mesh.point_data["id"], last.id)
     assert (tmp_path / "last-contacts.vtu").exists()

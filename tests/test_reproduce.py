@@ -131,7 +131,7 @@ def test_reinsert_runs_keep_every_particle_and_report_only_w_f(sweep):
         assert "W_r" not in summary["flow"]
         flow = read_table(directory / "flow.csv")
         assert np.all(flow["n_particles"] == 300) and flow["mass_out"][-1] > 0  # particles left and came back
-        last = read_snapshot(directory / "snapshots.h5")
+        last = read_snapshot(directory / "snapshots")
         assert np.unique(last.id).size == 300
         assert np.all(np.hypot(last.position[:, 0], last.position[:, 1]) < 7 * R_B)
 
@@ -352,8 +352,7 @@ def test_cli_refuses_bad_input_and_another_plan_in_the_same_directory(sweep, tmp
     assert "holds a sweep of another plan" in capsys.readouterr().err
     assert (out / "plan.toml").read_text() == plan_text
     assert sorted(str(p.relative_to(out)) for p in out.rglob("*")) == listing
-    with pytest.raises(SystemExit):
-        main(["reproduce", "--out", str(tmp_path / "x"), "--apertures", "4,four"])
+    assert main(["reproduce", "--out", str(tmp_path / "x"), "--apertures", "4,four"]) == 2
     assert "'four' is not a length in r_b" in capsys.readouterr().err
     assert main(["reproduce", "--out", str(tmp_path / "y"), "--apertures", "40"]) == 2
     assert "aperture 40.0 r_b does not fit" in capsys.readouterr().err

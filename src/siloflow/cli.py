@@ -9,15 +9,17 @@ import math
 import os
 import sys
 import time
+import warnings
 from pathlib import Path
 
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
 from . import DEVICES, __version__, resolve_device, threading_info
-from .experiments import (PRESETS, CheckpointError, ConfigError, RunError, SiloRun, load_config, run_directory_info,
-                          thread_shares)
-from .io import is_liggghts_dump, list_snapshots, nearest_snapshot, read_snapshot, snapshot_to_vtu
+from .experiments import (PRESETS, CheckpointError, ConfigError, RunError, RunFinished, SiloRun, load_config,
+                          run_directory_info, thread_shares)
+from .io import SnapshotSeries, is_liggghts_dump, snapshot_to_vtu
+from .io.rundir import os_error_line
 
 
 def _line(v: dict) -> str:
@@ -101,8 +103,15 @@ def _cmd_run(args) -> int:
             raise RunError("--resume needs the run directory (--resume DIR or --out DIR --resume)")
         if args.config is not None or args.preset is not None:
             raise RunError("--resume continues a run with its own config.toml; do not pass CONFIG or --preset")
-        run = SiloRun.resume(directory, threads=args.threads, reporter=reporter, device=args.device)
+        try:
+            run = SiloRun.resume(directory, threads=args.threads, reporter=reporter, device=args.device,
+                                 restart=args.restart)
+        except RunFinished as finished:
+            print(f"siloflow: {finished}")
+            return 0
     else:
+        if args.restart:
+            raise RunError("--restart goes with --resume DIR (a new run starts afresh anyway)")
         if args.out is None:
             raise RunError("--out DIR is required (the run directory)")
         if args.config is None and args.preset is None:
@@ -111,7 +120,7 @@ def _cmd_run(args) -> int:
         run = SiloRun.create(config, args.out, force=args.force, threads=args.threads, reporter=reporter,
                              device=args.device)
     summary = run.run()
-    print(f"results in {run.directory}: flow.csv, summary.json, snapshots.h5 "
+    print(f"results in {run.directory}: flow.csv, summary.json, snapshots/ "
           f"({summary['steps']} steps, {summary['wall_time']:.1f} s of stepping)")
     return 0
 
@@ -162,25 +171,33 @@ def _cmd_info(args) -> int:
     if "threads" in status:
         print(f"threads    {_thread_line(status['threads'])}")
     print(f"flow rows  {info['flow_rows']}")
-    print(f"snapshots  {len(info.get('snapshots', []))}" + (f" ({info['snapshots_error']})"
-                                                             if "snapshots_error" in info else ""))
+    print(f"snapshots  {len(info.get('snapshots', []))}")
     print(f"checkpoints {', '.join(info['checkpoints']) or 'none'}")
     summary = info.get("summary")
     if summary:
-        flow = summary["flow"]
-        if flow.get("steady"):
-            for key in (k for k in ("W_f", "W_r", "phi_bulk", "v_s") if k in flow):
-                print(f"{key:<10} {flow[key]['mean']:.4g} ± {flow[key]['uncertainty']:.2g} {flow[key]['unit']}")
-            print(f"window     {flow['window'][0]:.4g} – {flow['window'][1]:.4g} s after the opening "
-                  f"(stationary: {flow['stationary']})")
-        else:
-            print("flow       no steady window found")
-        for phase, s in summary["settling"].items():
-            print(f"{phase:<10} settled {s['settled']} in {s['duration']:.4g} s (E_kin/E_pot {s['ratio']:.2g})")
+        try:
+            _print_summary(summary)
+        except (KeyError, TypeError, IndexError, ValueError) as error:
+            info["problems"].append(f"summary.json is incomplete ({type(error).__name__}: {error})")
     if args.json:
         printable = {k: v for k, v in info.items() if k != "config"}
         print(json.dumps(printable, indent=2, default=str))
-    return 0
+    for problem in info["problems"]:  # what could be read is printed above
+        print(f"siloflow: error: {problem}", file=sys.stderr)
+    return 2 if info["problems"] else 0
+
+
+def _print_summary(summary: dict) -> None:
+    flow = summary["flow"]
+    if flow.get("steady"):
+        for key in (k for k in ("W_f", "W_r", "phi_bulk", "v_s") if k in flow):
+            print(f"{key:<10} {flow[key]['mean']:.4g} ± {flow[key]['uncertainty']:.2g} {flow[key]['unit']}")
+        print(f"window     {flow['window'][0]:.4g} – {flow['window'][1]:.4g} s after the opening "
+              f"(stationary: {flow['stationary']})")
+    else:
+        print("flow       no steady window found")
+    for phase, s in summary["settling"].items():
+        print(f"{phase:<10} settled {s['settled']} in {s['duration']:.4g} s (E_kin/E_pot {s['ratio']:.2g})")
 
 
 def _cmd_config(args) -> int:
@@ -192,15 +209,26 @@ def _cmd_config(args) -> int:
 
 def _cmd_export(args) -> int:
     source = Path(args.source)
-    path = source / "snapshots.h5" if source.is_dir() else source
-    if not path.exists():
-        raise RunError(f"{path} does not exist")
-    entries = list_snapshots(path)
-    index = args.index if args.time is None else nearest_snapshot(path, args.time)
-    snapshot = read_snapshot(path, index)
-    out = Path(args.out) if args.out else path.with_name(f"snapshot-{snapshot.index:06d}.vtu")
+    if not source.exists():
+        raise RunError(f"{source} does not exist")
+    series = SnapshotSeries(source)
+    entries = series.list()
+    if not entries:
+        raise RunError(f"{series.path} holds no snapshot")
+    if args.time is None:
+        index = args.index
+    else:
+        times = [e["time"] for e in entries]
+        slack = 0.5 * (max(times) - min(times)) / max(len(times) - 1, 1)
+        if not (math.isfinite(args.time) and min(times) - slack <= args.time <= max(times) + slack):
+            raise RunError(f"--time {args.time!r}: the snapshots run from t = {min(times):.6g} s to {max(times):.6g} s")
+        index = series.nearest(args.time)
+    snapshot = series.read(index)
+    out = Path(args.out) if args.out else series.path.parent / f"snapshot-{snapshot.index:06d}.vtu"
     if out.exists() and not args.force:
         raise RunError(f"--out {out} exists; pass --force to overwrite it")
+    if not out.parent.is_dir():
+        raise RunError(f"--out {out}: {out.parent} is not a directory")
     contacts = out.with_name(out.stem + "-contacts.vtu") if args.contacts else None
     for written in snapshot_to_vtu(snapshot, out, contacts):
         print(f"wrote {written} (snapshot {snapshot.index} of {len(entries)}, t = {snapshot.time:.6g} s, "
@@ -217,6 +245,9 @@ def _cmd_cg(args) -> int:
     else:
         source = open_run(args.source, t_min=args.t_min, t_max=args.t_max, phase=args.phase)
     width = parse_length(args.width, source.big_radius)
+    if width > 2 * source.cylinder_radius:
+        raise RunError(f"--width {args.width}: w = {width:.4g} m is wider than the silo (R_c = "
+                       f"{source.cylinder_radius:.4g} m); a field that smooth is one number")
     out = Path(args.out) if args.out else source.path.parent / "fields.nc"
     if out.exists() and not args.force:  # before the work, not after it
         raise RunError(f"{out} exists; pass --force to overwrite it")
@@ -331,15 +362,61 @@ def _cmd_bench(args) -> int:
     return 0
 
 
-def _threads(value: str) -> int:
-    n = int(value)
-    if n < 1:
-        raise argparse.ArgumentTypeError(f"--threads {value}: must be at least 1")
-    return n
+def _count(option: str):
+    """An argparse type: a whole number ≥ 1, refused naming ``option``."""
+    def parse(value: str) -> int:
+        try:
+            n = int(value)
+        except ValueError:
+            n = 0
+        if n < 1:
+            raise argparse.ArgumentTypeError(f"{option} {value}: must be a whole number, at least 1")
+        return n
+    return parse
+
+
+def _finite(option: str):
+    """An argparse type: a finite number, refused naming ``option``."""
+    def parse(value: str) -> float:
+        try:
+            x = float(value)
+        except ValueError:
+            x = math.nan
+        if not math.isfinite(x):
+            raise argparse.ArgumentTypeError(f"{option} {value}: must be a finite number")
+        return x
+    return parse
+
+
+_threads = _count("--threads")
+# Options whose value may start with "-" (argparse would take "-1rb" for an option).
+_SIGNED = ("--width", "--t-min", "--t-max", "--time", "--index", "--cutoff", "--timestep", "--cylinder-radius")
+
+
+def _join_signed(argv: list[str]) -> list[str]:
+    """``--width -1rb`` → ``--width=-1rb``, so that a negative value is refused by its own check."""
+    out, k = [], 0
+    while k < len(argv):
+        if argv[k] in _SIGNED and k + 1 < len(argv) and argv[k + 1][:1] == "-" and argv[k + 1][1:2].isdigit():
+            out.append(f"{argv[k]}={argv[k + 1]}")
+            k += 2
+        else:
+            out.append(argv[k])
+            k += 1
+    return out
+
+
+class UsageError(ValueError):
+    """A command line that does not parse (one line, exit 2, like every other refusal)."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):
+        raise UsageError(f"{self.prog}: {message} (see {self.prog} --help)")
 
 
 def parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="siloflow", description="DEM of polydisperse granular flow out of a silo.")
+    p = _Parser(prog="siloflow", description="DEM of polydisperse granular flow out of a silo.")
     p.add_argument("--version", action="version", version=f"siloflow {__version__}")
     sub = p.add_subparsers(dest="command", required=True)
 
@@ -353,6 +430,8 @@ def parser() -> argparse.ArgumentParser:
     run.add_argument("--device", choices=DEVICES, help="cpu, gpu or auto (default: numerics.device of the config, "
                                                        "cpu); a run may resume on the other device")
     run.add_argument("--force", action="store_true", help="overwrite an existing run in --out")
+    run.add_argument("--restart", action="store_true",
+                     help="with --resume: start again when no checkpoint is left (the old files go to previous-*/)")
     run.add_argument("--plain", action="store_true", help="plain log lines instead of a progress bar")
     run.set_defaults(func=_cmd_run)
 
@@ -368,24 +447,24 @@ def parser() -> argparse.ArgumentParser:
     config.set_defaults(func=_cmd_config)
 
     export = sub.add_parser("export-vtu", help="write a snapshot as VTU for ParaView")
-    export.add_argument("source", help="run directory or snapshots.h5")
+    export.add_argument("source", help="run directory, its snapshots/ or a snapshot .h5 file")
     export.add_argument("--index", type=int, default=-1, help="snapshot index (default: the last)")
-    export.add_argument("--time", type=float, help="the snapshot nearest this time (s)")
+    export.add_argument("--time", type=_finite("--time"), help="the snapshot nearest this time (s)")
     export.add_argument("--out", help="output .vtu (default: next to the snapshot file)")
     export.add_argument("--contacts", action="store_true", help="also write the contact network (lines)")
     export.add_argument("--force", action="store_true", help="overwrite an existing output file")
     export.set_defaults(func=_cmd_export)
 
     cg = sub.add_parser("cg", help="coarse-grain snapshots into continuum fields (fields.nc)")
-    cg.add_argument("source", help="run directory, snapshots.h5, or a LIGGGHTS particle dump (dump custom)")
+    cg.add_argument("source", help="run directory, its snapshots/, a snapshot .h5 file, or a LIGGGHTS particle dump")
     cg.add_argument("--width", required=True, help="kernel width w: metres (0.004) or multiples of r_b (0.5rb, 2rb)")
     cg.add_argument("--cutoff", type=float, help="Gaussian cutoff in widths (default 4)")
     cg.add_argument("--kernel", choices=["gaussian", "lucy"], default="gaussian")
     cg.add_argument("--grid", default="rz", help="rz[:NRxNZ] (default; spacing min(w, r_b)/2), xz:NXxNZ or xyz:NXxNYxNZ")
-    cg.add_argument("--t-min", type=float, help="first time after the opening (s); default: the steady window")
-    cg.add_argument("--t-max", type=float, help="last time after the opening (s)")
+    cg.add_argument("--t-min", type=_finite("--t-min"), help="first time after the opening (s); default: the steady window")
+    cg.add_argument("--t-max", type=_finite("--t-max"), help="last time after the opening (s)")
     cg.add_argument("--phase", default="discharge", help="snapshots of this phase (default discharge)")
-    cg.add_argument("--blocks", type=int, default=5, help="blocks for the uncertainties (default 5)")
+    cg.add_argument("--blocks", type=_count("--blocks"), default=5, help="blocks for the uncertainties (default 5)")
     cg.add_argument("--species-resolved", action=argparse.BooleanOptionalAction, default=True,
                     help="per-species fields: partial densities, velocities, kinetic stresses (default on)")
     cg.add_argument("--pairs", help="LIGGGHTS: dump local of compute pair/gran/local")
@@ -405,7 +484,7 @@ def parser() -> argparse.ArgumentParser:
     rep.add_argument("--apertures", type=_lengths_in_rb, help="orifice radii in r_b, e.g. 3.5,4,4.5")
     rep.add_argument("--widths", type=_lengths_in_rb, help="coarse-graining widths in r_b, e.g. 0.5,1,2")
     rep.add_argument("--scheduler", help="address of a running Dask scheduler (default: a LocalCluster)")
-    rep.add_argument("--workers", type=_threads, help="LocalCluster worker processes (default: one per core)")
+    rep.add_argument("--workers", type=_count("--workers"), help="LocalCluster worker processes (default: one per core)")
     rep.add_argument("--report-only", action="store_true", help="only redraw the figures and report.html")
     rep.set_defaults(func=_cmd_reproduce)
 
@@ -416,7 +495,7 @@ def parser() -> argparse.ArgumentParser:
     bench.add_argument("--threads", type=_threads, help="siloflow's CPU threads (default: chosen while running)")
     bench.add_argument("--device", choices=DEVICES, default="cpu", help="where siloflow runs (default cpu)")
     bench.add_argument("--peer", choices=["liggghts"], help="also run the same problem in this code")
-    bench.add_argument("--ranks", type=_threads, default=2, help="MPI ranks of the peer (default 2)")
+    bench.add_argument("--ranks", type=_count("--ranks"), default=2, help="MPI ranks of the peer (default 2)")
     bench.add_argument("--repeats", type=int, default=1, help="alternate the codes this many times (median)")
     bench.add_argument("--cache", type=Path, help="where settled beds are kept (default ~/.cache/siloflow)")
     bench.add_argument("--keep", type=Path, help="write the peer's input, meshes and logs here")
@@ -425,20 +504,40 @@ def parser() -> argparse.ArgumentParser:
     return p
 
 
+def _warning_line(message, category, filename, lineno, line=None) -> str:
+    return f"siloflow: warning: {message}\n"
+
+
 def main(argv=None) -> int:
-    args = parser().parse_args(argv)
+    warnings.formatwarning = _warning_line  # one line, not the source line that raised it
+    try:
+        args = parser().parse_args(_join_signed(sys.argv[1:] if argv is None else list(argv)))
+    except UsageError as error:
+        print(f"siloflow: error: {error}", file=sys.stderr)
+        return 2
     try:
         return args.func(args)
     except (ConfigError, RunError, CheckpointError, ValueError) as error:
         print(f"siloflow: error: {error}", file=sys.stderr)
         return 2
+    except OSError as error:  # a disk full, a read-only or missing place: the path and the reason
+        if isinstance(error, BrokenPipeError):
+            return _quiet_pipe()
+        print(f"siloflow: error: {os_error_line(error, error.filename or '')}", file=sys.stderr)
+        return 2
+    except MemoryError:
+        print(f"siloflow: error: out of memory running `siloflow {args.command}`", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         again = "run the same command again" if args.command == "reproduce" else "`siloflow run --resume DIR`"
         print(f"siloflow: interrupted; continue with {again}", file=sys.stderr)
         return 130
-    except BrokenPipeError:  # the reader of the output went away (e.g. `| head`): not an error
-        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # so that the exit flush is quiet
-        return 0
+
+
+def _quiet_pipe() -> int:
+    """The reader of the output went away (e.g. `| head`): not an error."""
+    os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # so that the exit flush is quiet
+    return 0
 
 
 if __name__ == "__main__":

@@ -2,28 +2,11 @@
 
 from __future__ import annotations
 
-import csv
 import math
-from pathlib import Path
 
 import numpy as np
 
-
-def read_table(path: str | Path) -> dict[str, np.ndarray]:
-    """A CSV file with a header row as {column: array}; numeric columns as float64."""
-    with open(path, newline="") as f:
-        rows = list(csv.reader(f))
-    if not rows:
-        raise ValueError(f"{path}: empty file (no header)")
-    header, body = rows[0], rows[1:]
-    out = {}
-    for k, name in enumerate(header):
-        column = [r[k] for r in body]
-        try:
-            out[name] = np.array(column, dtype=float)
-        except ValueError:
-            out[name] = np.array(column)
-    return out
+from ..io.rundir import read_table  # noqa: F401  (the tables' reader, here for analysis users)
 
 
 def block_average(values, blocks: int) -> tuple[float, float]:

@@ -1,8 +1,8 @@
-"""Coarse-graining a series of snapshots: a siloflow run (``snapshots.h5``) or LIGGGHTS dumps.
+"""Coarse-graining a series of snapshots: a siloflow run (``snapshots/``) or LIGGGHTS dumps.
 
-Time in a siloflow run is counted from the opening of the orifice, as in ``flow.csv``: the
-opening is the time of the last snapshot of the ``settle_polydisperse`` phase (taken just before
-the orifice opens). Without ``t_min``/``t_max`` the steady window of ``summary.json`` is used when
+Time in a siloflow run is counted from the opening of the orifice, as in ``flow.csv``: each
+discharge snapshot records the time of the opening (in runs written before it did, the opening
+is the time of the last snapshot of the ``settle_polydisperse`` phase). Without ``t_min``/``t_max`` the steady window of ``summary.json`` is used when
 the run has one, else every snapshot of the phase.
 """
 
@@ -17,18 +17,19 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Callable
 
-import h5py
 import numpy as np
 import xarray as xr
 
 from importlib.metadata import version
 from ..io.liggghts import list_liggghts_frames, read_liggghts
-from ..io.snapshots import check_file, list_snapshots, read_snapshot
+from ..io.durable import replace_durably, require_space
+from ..io.rundir import RunDirectory
+from ..io.snapshots import SnapshotSeries
 from .fields import Accumulator, Frame, frame_from_snapshot
 from .grids import parse_grid
 from .kernels import Kernel
 
-_LENGTH = re.compile(r"\s*([0-9.]+(?:[eE][-+]?\d+)?)\s*(rb|r_b|m)?\s*")
+_LENGTH = re.compile(r"\s*([-+]?[0-9.]+(?:[eE][-+]?\d+)?)\s*(rb|r_b|m)?\s*")
 
 
 def parse_length(text: str, big_radius: float, name: str = "width") -> float:
@@ -71,27 +72,32 @@ def _window(times, t_min, t_max, default=(-math.inf, math.inf)) -> tuple[list[in
 
 def open_run(source: str | Path, t_min: float | None = None, t_max: float | None = None,
              phase: str = "discharge") -> Source:
-    """Select the snapshots of ``phase`` with t_min ≤ t ≤ t_max from a run directory or a
-    snapshots.h5 file (a one-line ValueError when there is none)."""
+    """Select the snapshots of ``phase`` with t_min ≤ t ≤ t_max from a run directory, its
+    ``snapshots/`` or a snapshots.h5 file (a one-line ValueError when there is none)."""
+    for name, value in (("--t-min", t_min), ("--t-max", t_max)):
+        if value is not None and not math.isfinite(value):
+            raise ValueError(f"{name} {value!r} must be a finite time (s)")
     source = Path(source)
-    path = source / "snapshots.h5" if source.is_dir() else source
-    if not path.exists():
-        raise ValueError(f"{path} does not exist")
-    check_file(path)
-    with h5py.File(path, "r") as f:
-        config = tomllib.loads(str(f.attrs["config"]))
-        resolved = json.loads(str(f.attrs["resolved"]))
-    entries = list_snapshots(path)
+    if not source.exists():
+        raise ValueError(f"{source} does not exist")
+    series = SnapshotSeries(source)
+    path = series.path
+    attributes = series.attributes()
+    config = tomllib.loads(str(attributes["config"]))
+    resolved = json.loads(str(attributes["resolved"]))
+    entries = series.list()
     settled = [e["time"] for e in entries if e["phase"] == "settle_polydisperse"]
-    opening = settled[-1] if settled else 0.0
+    recorded = [e["opening_time"] for e in entries if "opening_time" in e]
+    opening = recorded[0] if recorded else settled[-1] if settled else 0.0
     chosen = [e for e in entries if e["phase"] == phase]
     if not chosen:
         phases = sorted({e["phase"] for e in entries})
         raise ValueError(f"{path} has no snapshot of phase {phase!r} (it has: {', '.join(phases) or 'none'})")
     default = (-math.inf, math.inf)
-    summary = path.parent / "summary.json"
-    if phase == "discharge" and summary.exists():
-        steady = json.loads(summary.read_text()).get("flow", {})
+    run = RunDirectory(path.parent)
+    summary = run.summary() if phase == "discharge" and run.is_run else None
+    if summary:
+        steady = summary.get("flow", {})
         if steady.get("steady") and steady.get("window"):
             default = tuple(steady["window"])
     keep, window = _window([e["time"] - opening for e in chosen], t_min, t_max, default)
@@ -104,11 +110,11 @@ def open_run(source: str | Path, t_min: float | None = None, t_max: float | None
     big = float(species_radius.max())
 
     def load(k):
-        snapshot = read_snapshot(path, chosen[k]["index"])
+        snapshot = series.read(chosen[k]["index"])
         frame = frame_from_snapshot(snapshot, species_mass[snapshot.species], species_radius)
         return replace(frame, time=snapshot.time - opening)
 
-    first = read_snapshot(path, chosen[0]["index"])
+    first = series.read(chosen[0]["index"])
     top = float((first.position[:, 2] + first.radius).max()) if len(first.radius) else big
     bottom = -min(config["silo"].get("outlet_depth", 4 * big), 4 * big)
     return Source(path=path, times=[e["time"] - opening for e in chosen], load=load, species_radius=species_radius,
@@ -177,10 +183,12 @@ def write_fields(dataset: xr.Dataset, path: str | Path, force: bool = False) -> 
         raise ValueError(f"{path} exists; pass --force to overwrite it")
     if not path.parent.is_dir():
         raise ValueError(f"{path.parent} is not a directory")
+    require_space(path.parent, dataset.nbytes)
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
     try:
         dataset.to_netcdf(tmp, engine="h5netcdf")
-        os.replace(tmp, path)
-    finally:
+    except BaseException:
         tmp.unlink(missing_ok=True)
+        raise
+    replace_durably(tmp, path)
     return path

@@ -50,6 +50,7 @@ plate_contact = _jit(_silo.plate_contact)
 DONE = 0
 OUTLET = 1              # step completed, some particles are below the outlet
 NEIGHBOUR_OVERFLOW = 2  # stopped after the drift: grow the neighbour list, rebuild, finish the step
+NUMERICAL_FAULT = 3     # stopped after the drift: a position or velocity is not finite, or far outside
 
 # Columns of the law tables (Params.pair_law (S, S, 5) and Params.wall_law (2, S, 5)).
 K_N, GAMMA_N, K_T, GAMMA_T, MU = range(5)
@@ -118,9 +119,10 @@ def _wall(law, wall, s, r, overlap, nx, ny, nz, v0, v1, v2, w0, w1, w2, xi0, xi1
 
 @_parallel
 def _kick_drift_loop(pos, vel, omega, quat, force, torque, pos_ref, species, inv_mass, inv_inertia, n,
-                     half_kicks, dt, outlet_z):
+                     half_kicks, dt, outlet_z, domain_r2):
     max_disp2 = 0.0
     below = 0
+    faults = 0
     for i in prange(n):
         s = species[i]
         a = 0.5 * dt * inv_mass[s]
@@ -140,7 +142,12 @@ def _kick_drift_loop(pos, vel, omega, quat, force, torque, pos_ref, species, inv
         max_disp2 = max(max_disp2, dx * dx + dy * dy + dz * dz)
         if pos[i, 2] < outlet_z:
             below += 1
-    return max_disp2, below
+        # A NaN or inf anywhere makes the sum fail the test; so does a centre far outside the
+        # cylinder. Caught here, before the cell grid is built from the positions.
+        size = abs(pos[i, 0]) + abs(pos[i, 1]) + abs(pos[i, 2]) + abs(vel[i, 0]) + abs(vel[i, 1]) + abs(vel[i, 2])
+        if not (size < math.inf and pos[i, 0] * pos[i, 0] + pos[i, 1] * pos[i, 1] <= domain_r2):
+            faults += 1
+    return max_disp2, below, faults
 
 
 @_jit
@@ -149,10 +156,12 @@ def kick_drift(st, p, n, half_kicks):
 
     Two half kicks (the previous step's second and this step's first) are applied as two
     additions, so a run split into several calls is bitwise the same as one long call.
-    Returns (largest squared displacement since the last build, number of centres below the outlet).
+    Returns (largest squared displacement since the last build, number of centres below the outlet,
+    number of particles with a position or velocity that is not finite or a centre beyond
+    ``Params.domain_radius``).
     """
     return _kick_drift_loop(st.pos, st.vel, st.omega, st.quat, st.force, st.torque, st.pos_ref, st.species,
-                            p.inv_mass, p.inv_inertia, n, half_kicks, p.dt, p.outlet_z)
+                            p.inv_mass, p.inv_inertia, n, half_kicks, p.dt, p.outlet_z, p.domain_radius ** 2)
 
 
 @_parallel
@@ -535,13 +544,16 @@ def advance(st, p, n, n_steps, workers):
 
     On entry and on DONE/OUTLET the velocities are on-step and the forces belong to the
     positions. NEIGHBOUR_OVERFLOW leaves the current step unfinished (not counted); the caller
-    grows the list, rebuilds it and finishes the step.
+    grows the list, rebuilds it and finishes the step. NUMERICAL_FAULT leaves it unfinished too:
+    the state is not usable (see :func:`kick_drift`).
     """
     skin2 = (0.5 * p.skin) ** 2
     half_kicks = 1
     rebuilds = 0
     for step in range(n_steps):
-        max_disp2, below = kick_drift(st, p, n, half_kicks)
+        max_disp2, below, faults = kick_drift(st, p, n, half_kicks)
+        if faults > 0:
+            return NUMERICAL_FAULT, step, rebuilds
         half_kicks = 2
         if max_disp2 > skin2:
             rebuilds += 1

@@ -23,6 +23,15 @@ GRAVITY = (0.0, 0.0, -10.0)  # m/s^2, the paper's g along −z
 DEVICES = ("cpu", "gpu", "auto")
 # The per-particle arrays a reader may fetch from the GPU (names of state.Arrays fields).
 PARTICLE_ARRAYS = ("pos", "vel", "omega", "quat", "force", "torque", "species", "wall_xi")
+# Deepest overlap allowed, as a fraction of the smaller radius (of the particle, for a wall). A
+# resolved contact stays near 1 % at the design impact speed; a quarter means the contact law
+# no longer holds the particles apart.
+MAX_OVERLAP_FRACTION = 0.25
+
+
+class NumericalError(ArithmeticError):
+    """The state went bad (a value not finite, an overlap or a position no contact law allows);
+    the message is one line: the step, the particle, the likely cause and the Δt it would need."""
 
 
 def resolve_device(device: str) -> str:
@@ -150,6 +159,11 @@ class Engine:
     ids                 (N,) distinct non-negative particle ids; default 0 … N−1 in the order given.
     device              "cpu" (default), "gpu" (numba-cuda; the state stays on the GPU and only
                         what is read comes back) or "auto" (the GPU when one is visible).
+    health_checks       refuse a state in which particles overlap by more than
+                        MAX_OVERLAP_FRACTION of the smaller radius or a centre lies beyond R_c +
+                        2 r_max, and stop stepping (NumericalError) when a centre gets there (see
+                        :meth:`check_health`). False only for synthetic states such as the kernel
+                        tests' dense packings; values that are not finite are always refused.
 
     Every array read from the engine is in ascending id order. The CPU and GPU backends compile
     the same contact law (:mod:`siloflow.physics.contact`) and agree to rounding; on either device
@@ -160,7 +174,7 @@ class Engine:
                  material: Material = Material(), walls: Silo | None = None, velocities=None,
                  angular_velocities=None, orientations=None, dt: float | None = None, skin: float | None = None,
                  gravity=GRAVITY, threads: int | None = None, force_dt: bool = False,
-                 neighbour_capacity: int = 16, ids=None, device: str = "cpu"):
+                 neighbour_capacity: int = 16, ids=None, device: str = "cpu", health_checks: bool = True):
         self.device = resolve_device(device)
         self._gpu = None
         pos = np.asarray(positions, dtype=np.float64)
@@ -211,6 +225,7 @@ class Engine:
         self._tuner = ThreadTuner(available_cores()) if threads is None else None
         self.thread_steps: dict[int, int] = {}  # CPU steps run on each thread count
         self._r_max = r_max
+        self.health_checks = bool(health_checks)
         self._base_params = dict(
             radius=species_table.radii, mass=species_table.mass, inv_mass=1.0 / species_table.mass,
             inv_inertia=1.0 / species_table.inertia, pair_law=self.table.pair_law, wall_law=self.table.wall_law,
@@ -256,6 +271,10 @@ class Engine:
         else:
             self._rebuild()
         self._forces(update_history=False)
+        problem = self._health(running=False)
+        if problem:
+            raise ValueError(f"initial state refused: {problem}")
+        self._fault: str | None = None
 
     def _attach_gpu(self, spring_pairs, springs, neighbour_capacity: int):
         """Move the run to the GPU: the host arrays (particles, wall springs) and the given springs
@@ -300,9 +319,13 @@ class Engine:
         else:
             outlet = -math.inf
         self.walls = walls
+        domain = math.inf
+        if walls.cylinder_radius is not None and self.health_checks:
+            domain = walls.cylinder_radius + 2.0 * self._r_max
         self._params = Params(**self._base_params, has_cylinder=walls.cylinder_radius is not None,
                               cylinder_radius=walls.cylinder_radius or 0.0, has_plate=bool(walls.plate),
-                              orifice_radius=float(walls.effective_orifice_radius), outlet_z=float(outlet))
+                              orifice_radius=float(walls.effective_orifice_radius), outlet_z=float(outlet),
+                              domain_radius=domain)
         if getattr(self, "_gpu", None) is not None:
             self._gpu.set_walls(self._params)
 
@@ -372,6 +395,8 @@ class Engine:
         """
         if int(n_steps) != n_steps or n_steps < 0:
             raise ValueError(f"n_steps = {n_steps!r} must be a non-negative integer")
+        if self._fault:
+            raise NumericalError(self._fault)
         remaining = int(n_steps)
         while remaining > 0 and self._n > 0:
             if self._gpu is not None:
@@ -379,6 +404,10 @@ class Engine:
                 self._stale()
             else:
                 status, done, rebuilds = self._advance_cpu(remaining)
+            if status == cpu.NUMERICAL_FAULT:
+                self.steps += done
+                self._fault = f"step {self.steps + 1}: {self._health()}"
+                raise NumericalError(self._fault)
             self.rebuilds += rebuilds
             if done:
                 self._forces_from_half_step = True
@@ -417,6 +446,57 @@ class Engine:
         if not (math.isfinite(duration) and duration >= 0):
             raise ValueError(f"duration = {duration!r} must be zero or positive (s)")
         self.step(int(round(duration / self.dt)), on_outlet=on_outlet)
+
+    def check_health(self) -> None:
+        """Raise :class:`NumericalError` if a position or velocity is not finite, a centre is far
+        outside the cylinder (beyond R_c + 2 r_max), or two particles (or a particle and a wall)
+        overlap by more than MAX_OVERLAP_FRACTION of the smaller radius (with ``health_checks``
+        False only the first). The stepping kernels catch the first two at every step; this also
+        looks at the overlaps (one pass over the contacts)."""
+        if not self._fault:
+            problem = self._health()
+            if problem:
+                self._fault = f"step {self.steps}: {problem}"
+        if self._fault:
+            raise NumericalError(self._fault)
+
+    def _health(self, running: bool = True) -> str:
+        """'' when the state is sound, else one line: which particle, what, and (``running``) the
+        likely cause with the Δt that would resolve the contacts."""
+        a = self._host(*PARTICLE_ARRAYS)
+        n = self._n
+        pos, vel = a.pos[:n], a.vel[:n]
+        t_c = self.table.collision_time()
+        too_long = (f"Δt = {self.dt:.3g} s is {self.dt / t_c:.2g} t_c (t_c = {t_c:.3g} s); "
+                    f"Δt ≤ t_c/50 = {t_c / 50:.3g} s resolves every contact")
+        too_fast = (f"an impact faster than the contact law was made for (material.impact_velocity = "
+                    f"{self.material.impact_velocity:g} m/s)")
+        cause = f": {too_long if self.dt > t_c / 20 else too_fast}" if running else ""
+
+        bad = ~np.all(np.isfinite(pos) & np.isfinite(vel), axis=1)
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            return f"particle {a.ids[i]} has a position or velocity that is not finite ({too_long})"
+        if not self.health_checks:
+            return ""
+        rho = np.hypot(pos[:, 0], pos[:, 1])
+        if (rho > self._params.domain_radius).any():
+            i = int(np.argmax(rho))
+            return (f"particle {a.ids[i]} is {rho[i] - self.walls.cylinder_radius:.3g} m outside the cylinder wall "
+                    f"(R_c = {self.walls.cylinder_radius:.4g} m)" + (f": {too_long}" if running else ""))
+        c = self.contacts()
+        radius = self.species_table.radii
+        species = np.empty(self._arrays.slot_of.shape[0], np.int64)
+        species[a.ids[:n]] = a.species[:n]
+        pair = c.pair_overlap / np.minimum(radius[species[c.pairs[:, 0]]], radius[species[c.pairs[:, 1]]])
+        wall = c.wall_overlap / radius[species[c.wall_pairs[:, 0]]]
+        for ratio, ids, kind in ((pair, c.pairs, "pair"), (wall, c.wall_pairs, "wall")):
+            if (ratio > MAX_OVERLAP_FRACTION).any():
+                k = int(np.argmax(ratio))
+                what = f"particle {ids[k, 1]}" if kind == "pair" else ("the cylinder", "the bottom plate")[ids[k, 1]]
+                return (f"particle {ids[k, 0]} overlaps {what} by {ratio[k]:.2f} of the smaller radius "
+                        f"(limit {MAX_OVERLAP_FRACTION}){cause}")
+        return ""
 
     def _below_outlet(self) -> np.ndarray:
         if self._gpu is not None:
@@ -552,7 +632,7 @@ class Engine:
     @classmethod
     def from_state(cls, state: EngineState, *, species_table: SpeciesTable, material: Material = Material(),
                    walls: Silo | None = None, gravity=GRAVITY, threads: int | None = None,
-                   skin: float | None = None, device: str = "cpu") -> Engine:
+                   skin: float | None = None, device: str = "cpu", health_checks: bool = True) -> Engine:
         """An engine that continues ``state`` exactly (same species table, material, walls and
         gravity as the run that made it; the orifice is as it was then), on either device: a
         state written by the CPU backend continues on the GPU and the other way round (to
@@ -563,7 +643,7 @@ class Engine:
                      walls=walls, velocities=state.velocities, angular_velocities=state.angular_velocities,
                      orientations=state.orientations, dt=state.dt, skin=skin, gravity=gravity, threads=threads,
                      force_dt=True, neighbour_capacity=state.neighbour_capacity,
-                     ids=state.ids)
+                     ids=state.ids, health_checks=health_checks)
         a = engine._arrays
         slots = a.slot_of[np.asarray(state.ids)]
         a.quat[slots] = state.orientations  # as stored, not renormalised
@@ -703,4 +783,4 @@ class Engine:
         return {"neighbours": self._arrays.nbr.shape[1]}
 
 
-__all__ = ["Engine", "EngineState", "Contacts", "GRAVITY"]
+__all__ = ["Engine", "EngineState", "Contacts", "GRAVITY", "NumericalError", "MAX_OVERLAP_FRACTION"]

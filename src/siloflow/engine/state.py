@@ -71,6 +71,7 @@ class Params(NamedTuple):
     has_plate: bool
     orifice_radius: float    # 0 while closed
     outlet_z: float
+    domain_radius: float     # a centre farther from the axis has gone through the cylinder (inf: no check)
 
 
 def allocate(capacity: int, n_ids: int, nbr_cap: int) -> Arrays:
@@ -115,3 +116,9 @@ def grow_neighbours(arrays: Arrays, nbr_cap: int) -> Arrays:
 
 def memory_bytes(arrays: Arrays) -> int:
     return sum(a.nbytes for a in arrays)
+
+
+def estimate_bytes(n: int, nbr_cap: int = 16) -> int:
+    """Bytes the arrays of ``n`` particles take at first (those of a 1,000-particle state, scaled)."""
+    sample = 1000
+    return int(memory_bytes(allocate(capacity=sample, n_ids=sample, nbr_cap=nbr_cap)) * (n / sample))

@@ -5,20 +5,21 @@ A checkpoint is an uncompressed ``.npz`` (a zip of ``.npy`` arrays) holding the 
 neighbour list), a JSON record (engine scalars, protocol phase, counters, RNG state) and a SHA-256
 digest of all of it. It is written to a temporary name, flushed to disk and renamed, so a crash
 leaves either the old file set or the new one; a truncated or altered file fails the zip CRC or
-the digest and is refused. The newest ``keep`` checkpoints are kept.
+the digest and is refused. The newest ``keep`` checkpoints are kept; a state holding a value
+that is not finite is never written.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
-import os
 import zipfile
 from pathlib import Path
 
 import numpy as np
 
 from ..engine import EngineState
+from ..io.durable import replace_durably
 
 FORMAT = "siloflow.checkpoint"
 VERSION = 1
@@ -38,33 +39,27 @@ def _digest(meta: str, arrays: dict[str, np.ndarray]) -> str:
     return h.hexdigest()
 
 
-def _fsync_directory(directory: Path) -> None:
-    try:
-        fd = os.open(directory, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
 def write_checkpoint(directory: str | Path, state: EngineState, run: dict, keep: int = 2) -> Path:
     """Write ``state`` and the JSON-ready ``run`` record atomically; delete all but the newest
     ``keep`` checkpoints. Returns the new file."""
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
     arrays = {name: np.asarray(getattr(state, name)) for name in EngineState.ARRAYS}
+    for name, a in arrays.items():
+        if a.dtype.kind == "f" and not np.all(np.isfinite(a)):
+            raise CheckpointError(f"checkpoint at step {state.steps} not written: {name} holds a value that is not "
+                                  "finite (the last good checkpoint is kept)")
     engine = {name: getattr(state, name) for name in EngineState.SCALARS}
     meta = json.dumps({"format": FORMAT, "version": VERSION, "engine": engine, "run": run})
     path = directory / f"checkpoint-{state.steps:012d}.npz"
     tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as f:
-        np.savez(f, meta=np.array(meta), sha256=np.array(_digest(meta, arrays)), **arrays)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-    _fsync_directory(directory)
+    try:
+        with open(tmp, "wb") as f:
+            np.savez(f, meta=np.array(meta), sha256=np.array(_digest(meta, arrays)), **arrays)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    replace_durably(tmp, path)
     for old in sorted(directory.glob(PATTERN))[:-keep]:
         old.unlink()
     return path
@@ -96,17 +91,24 @@ def checkpoints(directory: str | Path) -> list[Path]:
     return sorted(Path(directory).glob(PATTERN))
 
 
-def latest_checkpoint(directory: str | Path) -> tuple[Path, EngineState, dict, list[str]]:
-    """The newest usable checkpoint in ``directory``, and one line for each newer one that was
-    refused (those files are renamed ``*.corrupt`` and kept, never deleted)."""
+def latest_checkpoint(directory: str | Path) -> tuple[Path, EngineState, dict, list[tuple[Path, str]]]:
+    """The newest usable checkpoint in ``directory``, and (file, reason) for each newer one that
+    was refused. Nothing is changed here: the caller renames the refused files (:func:`set_aside`)
+    once it goes on from the usable one."""
     refused = []
     for path in reversed(checkpoints(directory)):
         try:
             state, run = read_checkpoint(path)
         except CheckpointError as error:
-            refused.append(str(error))
-            path.rename(path.with_name(path.name + ".corrupt"))
+            refused.append((path, str(error)))
             continue
         return path, state, run, refused
-    reason = f"; refused: {refused[0]}" if refused else ""
+    reason = f"; refused: {refused[0][1]}" if refused else ""
     raise CheckpointError(f"no usable checkpoint in {directory}{reason}")
+
+
+def set_aside(path: Path) -> Path:
+    """Rename a refused checkpoint ``*.corrupt`` (kept, never deleted); returns the new name."""
+    target = path.with_name(path.name + ".corrupt")
+    path.rename(target)
+    return target

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import copy
 import math
+import os
 import tomllib
 from pathlib import Path
 from typing import Literal
@@ -17,11 +18,13 @@ import numpy as np
 import tomli_w
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from ..engine.state import estimate_bytes
 from ..geometry.silo import Silo
 from ..physics.parameters import ContactTable, Material
 from ..physics.species import PAPER_BIG_RADIUS, STEEL_DENSITY, SpeciesTable
 
 R_B = PAPER_BIG_RADIUS  # r_b = 1/64 m
+MAX_STEPS = 1e12  # a protocol that needs more steps than this would never end
 GAS_GAP = 0.1  # gas lattice spacing 2 r (1 + GAS_GAP); jitter ±GAS_GAP r per axis keeps spheres apart
 MAX_GAS_SOLID_FRACTION = (4.0 / 3.0 * math.pi) / (2.0 * (1.0 + GAS_GAP)) ** 3  # every lattice site filled
 
@@ -31,7 +34,7 @@ class ConfigError(ValueError):
 
 
 class _Section(BaseModel):
-    model_config = ConfigDict(extra="forbid", strict=True, frozen=True)
+    model_config = ConfigDict(extra="forbid", strict=True, frozen=True, allow_inf_nan=False)
 
 
 class ParticlesConfig(_Section):
@@ -136,6 +139,7 @@ class Config(_Section):
                 raise ValueError(f"particles.radii contains {bad[0]!r}: radii must be positive (m)")
             if len(set(p.radii)) != len(p.radii):
                 raise ValueError(f"particles.radii = {p.radii!r}: radii must be distinct")
+        _check_memory(p.count, len(p.radii) if p.radii is not None else p.species_count)
         r_gas = self.gas_radius
         if gas_sites_per_layer(r_gas, s.cylinder_radius) == 0:
             raise ValueError(f"particles of radius {r_gas!r} m do not fit in silo.cylinder_radius = "
@@ -147,9 +151,20 @@ class Config(_Section):
         if s.height is not None and height > s.height:
             raise ValueError(f"particles.count = {p.count} cannot fit: the gas needs {height:.3g} m, "
                              f"silo.height = {s.height!r} m")
-        table = ContactTable.build(self.species_table(), self.material.material())
-        t_c = table.collision_time()
+        with np.errstate(all="ignore"):  # an absurd value gives a non-finite t_c, refused just below
+            table = ContactTable.build(self.species_table(), self.material.material())
+            t_c = table.collision_time()
+        if not (math.isfinite(t_c) and t_c > 0):
+            raise ValueError(f"the contact time t_c = {t_c!r} s is not a positive number: material.youngs_modulus = "
+                             f"{self.material.youngs_modulus!r}, normal_stiffness = {self.material.normal_stiffness!r}, "
+                             f"particles.density = {p.density!r} cannot make a contact")
         dt = self.time_step(table)
+        steps = (2 * self.protocol.settle_max_time + self.protocol.discharge_duration) / dt
+        if steps > MAX_STEPS:
+            raise ValueError(f"Δt = {dt:.3g} s (t_c = {t_c:.3g} s) would need {steps:.2g} steps for the protocol, "
+                             f"more than {MAX_STEPS:.0e}: material.youngs_modulus = {self.material.youngs_modulus!r}, "
+                             f"normal_stiffness = {self.material.normal_stiffness!r}, particles.density = "
+                             f"{p.density!r}")
         key = "numerics.dt" if self.numerics.dt is not None else "numerics.dt_fraction"
         value = self.numerics.dt if self.numerics.dt is not None else self.numerics.dt_fraction
         if dt > t_c / 5 and not self.numerics.force_dt:
@@ -207,6 +222,26 @@ class Config(_Section):
 
     def to_toml(self) -> str:
         return tomli_w.dumps(self.model_dump(exclude_none=True))
+
+
+def physical_memory() -> int:
+    """Bytes of memory this process may use: the machine's, or its cgroup's limit if lower."""
+    total = os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    for limit in ("/sys/fs/cgroup/memory.max", "/sys/fs/cgroup/memory/memory.limit_in_bytes"):
+        try:
+            total = min(total, int(Path(limit).read_text().split()[0]))
+        except (OSError, ValueError, IndexError):
+            pass
+    return total
+
+
+def _check_memory(count: int, species: int) -> None:
+    """Refuse a run whose engine arrays and species tables alone would not fit in memory."""
+    need = estimate_bytes(count) + 10 * 8 * species**2  # ten (S, S) float64 contact tables
+    have = physical_memory()
+    if need > have:
+        raise ValueError(f"particles.count = {count} with {species} species needs about {need / 2**30:.3g} GiB, "
+                         f"this machine has {have / 2**30:.3g} GiB")
 
 
 def gas_sites_per_layer(radius: float, cylinder_radius: float) -> int:
@@ -310,9 +345,15 @@ def load_config(path: str | Path | None = None, preset: str | None = None) -> Co
         return config_from_dict({}, "config", preset)
     path = Path(path)
     try:
-        data = tomllib.loads(path.read_text())
+        data = tomllib.loads(path.read_bytes().decode("utf-8"))
     except FileNotFoundError:
         raise ConfigError(f"config file {str(path)!r} does not exist") from None
+    except IsADirectoryError:
+        raise ConfigError(f"config file {str(path)!r} is a directory") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"config file {str(path)!r} is not UTF-8 text (a TOML file is)") from None
+    except OSError as error:
+        raise ConfigError(f"config file {str(path)!r}: {error.strerror or error}") from None
     except tomllib.TOMLDecodeError as error:
         raise ConfigError(f"{path}: not valid TOML ({error})") from None
     return config_from_dict(data, str(path), preset)

@@ -1,68 +1,52 @@
 """The silo experiment: the paper's protocol (SPEC §5) with its measurements (SPEC §6).
 
-A run lives in one directory:
-
-    config.toml      the full input configuration (every key explicit)
-    resolved.json    derived values: species radii, masses, contact tables, Δt, ...
-    settling.csv     energies while the bed settles (one row per measurement interval)
-    flow.csv         the discharge, one row per measurement interval (docs/output.md)
-    snapshots.h5     particles and contacts (siloflow.io.snapshots)
-    checkpoints/     the newest checkpoints (siloflow.experiments.checkpoint)
-    status.json      phase, simulated time and speed, rewritten every row
-    summary.json     steady-state flow rates, written at the end
-    log.txt          one line per event
+A run lives in one directory, described by :class:`siloflow.io.RunDirectory` (config, resolved
+values, settling.csv and flow.csv, snapshots/, checkpoints/, status, summary, log); the run
+writes through it and holds its lock while it writes.
 
 Everything happens on a grid of rows (the measurement interval, whole time steps): settling is
 tested, flow rates are binned, snapshots and checkpoints are taken only at row ends, so a run is
 a deterministic function of its configuration and a resumed run repeats the uninterrupted one.
+Each checkpoint carries the configuration and the two tables as they stood, so that a resume can
+check the first and restore the second exactly, whatever happened to the files since.
 """
 
 from __future__ import annotations
 
+import errno
 import json
 import math
-import os
 import shutil
 import time as wallclock
 from pathlib import Path
 
+import numba
 import numpy as np
 
-from ..analysis.flow import fit_slope, read_table, summarize_flow
+from ..analysis.flow import fit_slope, summarize_flow
 from ..analysis.surface import free_surface, slab_solid_fraction
 from .._threading import threading_info
-from ..engine import Engine, resolve_device
-from ..io.snapshots import SnapshotWriter, check_file, list_snapshots
-from .checkpoint import checkpoints, latest_checkpoint, write_checkpoint
-from .config import Config, ConfigError, load_config
+from ..engine import Engine, NumericalError, resolve_device
+from ..io.rundir import RunDirectory, RunDirectoryError, os_error_line
+from ..io.snapshots import SnapshotSeries, SnapshotWriter
+from .checkpoint import CheckpointError, checkpoints, latest_checkpoint, set_aside, write_checkpoint
+from .config import Config, ConfigError, config_from_dict
 from .gas import drop_on_pile, granular_gas
 
 PHASES = ("settle_monodisperse", "settle_polydisperse", "discharge", "done")
 FLOW_COLUMNS = ("t", "W_f", "W_r", "v_s", "h_s", "h_max", "phi_bulk", "n_in_silo", "n_particles",
                 "mass_in_silo", "mass_out", "E_kin", "E_rot", "E_pot")
 SETTLE_COLUMNS = ("t", "phase", "E_kin", "E_rot", "E_pot", "ratio")
-RUN_FILES = ("config.toml", "resolved.json", "settling.csv", "flow.csv", "snapshots.h5", "status.json",
-             "summary.json", "log.txt")
+HEADERS = {"settling.csv": ",".join(SETTLE_COLUMNS) + "\n", "flow.csv": ",".join(FLOW_COLUMNS) + "\n"}
+ROW_COUNTERS = {"settling.csv": "settle_rows", "flow.csv": "flow_rows"}
 
 
 class RunError(RuntimeError):
     """A run directory that cannot be created or resumed; the message says why in one line."""
 
 
-def _write_json(path: Path, data) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(data, indent=2) + "\n")
-    os.replace(tmp, path)
-
-
-def _keep_rows(path: Path, rows: int) -> None:
-    """Cut a CSV file back to its header and first ``rows`` rows (rewritten atomically)."""
-    if not path.exists():
-        return
-    lines = path.read_text().splitlines(keepends=True)[: rows + 1]
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text("".join(lines))
-    os.replace(tmp, path)
+class RunFinished(RunError):
+    """``resume`` of a run that has ended: nothing to do, nothing changed."""
 
 
 class _Silent:
@@ -72,15 +56,31 @@ class _Silent:
     def stop(self): ...
 
 
-class SiloRun:
-    """One run of the protocol in a directory; make it with :meth:`create` or :meth:`resume`,
-    then call :meth:`run`. A ``reporter`` (start, update, event, stop; see siloflow.cli) is told
-    about progress and events. ``device`` ("cpu", "gpu", "auto") overrides ``numerics.device``;
-    a run may resume on another device than the one it started on."""
+def _new_state() -> dict:
+    return {"phase": PHASES[0], "row": 0, "flow_rows": 0, "settle_rows": 0, "snapshots": 0, "reinserted_mass": 0.0,
+            "reinserted_count": 0, "mass_out": 0.0, "surface": [], "settling": {}, "wall_time": 0.0,
+            "discharge_start_step": None}
 
-    def __init__(self, directory: Path, config: Config, engine: Engine | None, state: dict,
-                 threads: int | None, reporter=None, device: str | None = None):
-        self.directory = directory
+
+def _comparable(config: Config) -> dict:
+    """What a config computes: all of it but the preset's name and the device it runs on."""
+    data = config.model_dump(mode="json")
+    data.pop("preset")
+    data["numerics"].pop("device")
+    return data
+
+
+class SiloRun:
+    """One run of the protocol in a directory; make it with :meth:`create`, :meth:`resume` or
+    :meth:`branch`, then call :meth:`run`. A ``reporter`` (start, update, event, stop; see
+    siloflow.cli) is told about progress and events. ``device`` ("cpu", "gpu", "auto") overrides
+    ``numerics.device``; a run may resume on another device than the one it started on. The run
+    holds the directory's lock from its making to the end of :meth:`run` (or :meth:`close`)."""
+
+    def __init__(self, directory: RunDirectory, config: Config, engine: Engine | None, state: dict,
+                 threads: int | None, reporter=None, device: str | None = None, tables: dict | None = None):
+        self.files = directory
+        self.directory = directory.path
         self.config = config
         self.engine = engine
         self.state = state
@@ -96,77 +96,113 @@ class SiloRun:
         self.checkpoint_rows = max(1, round(config.output.checkpoint_interval / interval))
         self.snapshot_rows = round(config.output.snapshot_interval / interval) if config.output.snapshot_interval else 0
         self.reporter = reporter or _Silent()
-        self._snapshots: SnapshotWriter | None = None
+        self.tables = {name: text for name, text in (tables or HEADERS).items()}  # the authoritative copy
+        self._snapshots = SnapshotWriter(directory.file("snapshots"), {
+            "config": config.to_toml(), "resolved": json.dumps(config.resolved())})
         self._thread_steps_before = dict(state.get("thread_steps", {}))
+        self._made = False  # the directory was made for this run (removed if it fails before a checkpoint)
 
     # ------------------------------------------------------------------ creating / resuming
     @classmethod
-    def create(cls, config: Config, directory: str | Path, force: bool = False,
-               threads: int | None = None, reporter=None, device: str | None = None) -> SiloRun:
+    def create(cls, config: Config, directory: str | Path, force: bool = False, threads: int | None = None,
+               reporter=None, device: str | None = None) -> SiloRun:
         """A new run in ``directory`` (refused if it holds a run, unless ``force``, which
-        replaces only the files a run writes)."""
-        directory = Path(directory)
-        _check_device(device or config.numerics.device)
-        if directory.exists() and not directory.is_dir():
-            raise RunError(f"--out {directory} exists and is not a directory")
-        existing = [name for name in (*RUN_FILES, "checkpoints") if (directory / name).exists()]
+        replaces only the files a run writes). Nothing is created when it is refused."""
+        files = RunDirectory(directory)
+        device = _check_device(device or config.numerics.device)
+        _check_threads(threads)
+        existing = _existing(files)
         if existing and not force:
-            raise RunError(f"--out {directory} already holds a run ({existing[0]}); pass --force to overwrite "
+            raise RunError(f"--out {files.path} already holds a run ({existing[0]}); pass --force to overwrite "
                            "it or --resume to continue it")
-        directory.mkdir(parents=True, exist_ok=True)
-        for name in existing:
-            path = directory / name
-            if path.is_dir():
-                shutil.rmtree(path)
-            else:
-                path.unlink()
-        (directory / "config.toml").write_text(config.to_toml())
-        _write_json(directory / "resolved.json", config.resolved())
-        run = cls(directory, config, None, {"phase": PHASES[0], "row": 0, "flow_rows": 0, "settle_rows": 0,
-                                            "snapshots": 0, "reinserted_mass": 0.0, "reinserted_count": 0,
-                                            "mass_out": 0.0, "surface": [], "settling": {}, "wall_time": 0.0,
-                                            "discharge_start_step": None}, threads, reporter, device)
-        run._write_headers()
+        made = _make(files)
+        try:
+            if force:
+                files.remove_run_files()
+            run = cls._start(files, config, threads, reporter, device)
+            run._made = made
+            return run
+        except BaseException:
+            _undo(files, made)
+            raise
+
+    @classmethod
+    def _start(cls, files: RunDirectory, config: Config, threads, reporter, device: str) -> SiloRun:
+        """Write the opening files of a new run into the locked, empty ``files``."""
+        try:
+            files.write_text("config.toml", config.to_toml())
+            files.write_json("resolved.json", config.resolved())
+            run = cls(files, config, None, _new_state(), threads, reporter, device)
+            run._write_tables()
+        except OSError as error:
+            raise RunError(os_error_line(error, files.path)) from None
         run._log(f"created: N = {config.particles.count}, {len(run.species.radius)} species, "
-                 f"dt = {config.time_step():.4g} s, device {_check_device(run.device)}")
+                 f"dt = {config.time_step():.4g} s, device {device}")
         return run
 
     @classmethod
-    def resume(cls, directory: str | Path, threads: int | None = None, reporter=None,
-               device: str | None = None) -> SiloRun:
-        """Continue the run in ``directory`` from its newest usable checkpoint."""
-        directory = Path(directory)
-        if not (directory / "config.toml").exists():
-            raise RunError(f"--resume {directory}: no run there (config.toml is missing)")
+    def resume(cls, directory: str | Path, threads: int | None = None, reporter=None, device: str | None = None,
+               restart: bool = False) -> SiloRun:
+        """Continue the run in ``directory`` from its newest usable checkpoint.
+
+        Checked before anything is touched: the run has not finished (else :class:`RunFinished`),
+        config.toml is the configuration the checkpoint was made with (else refused, naming the
+        changed keys), a checkpoint is left (else refused; with ``restart`` the run starts again
+        and the files there are moved to ``previous-<time>/``). Then flow.csv and settling.csv
+        are made exactly what the checkpoint recorded (rows after it cut, a file cut short or
+        deleted restored; a file that disagrees is kept as ``*.replaced-<time>``), snapshots
+        after it are removed (the run writes them again), and refused checkpoints renamed
+        ``*.corrupt``."""
+        files = RunDirectory(directory)
+        where = f"--resume {files.path}"
+        if not files.path.is_dir():
+            raise RunError(f"{where}: no run there ({files.path} is not a directory)")
+        if not files.is_run:
+            raise RunError(f"{where}: no run there (config.toml is missing)")
+        device = _check_device(device) if device else None
+        _check_threads(threads)
         try:
-            config = load_config(directory / "config.toml")
-        except ConfigError as error:
-            raise RunError(f"--resume {directory}: {error}") from None
-        if not checkpoints(directory / "checkpoints"):
-            run = cls.create(config, directory, force=True, threads=threads, reporter=reporter,
-                             device=device)  # died before its first checkpoint
-            run._log("resumed before the first checkpoint: started again")
+            summary = files.summary()
+        except RunDirectoryError as error:
+            raise RunError(f"{where}: {error}") from None
+        if summary is not None:  # read-only: this also answers on a read-only file system
+            raise RunFinished(f"{where}: the run is finished (summary.json, {summary.get('steps', '?')} steps); "
+                              "nothing to do")
+        _lock(files)
+        try:
+            return cls._resume_locked(files, where, threads, reporter, device, restart)
+        except BaseException:
+            files.lock.release()
+            raise
+
+    @classmethod
+    def _resume_locked(cls, files: RunDirectory, where: str, threads, reporter, device, restart: bool) -> SiloRun:
+        try:
+            config = config_from_dict(files.config_data(), str(files.file("config.toml")))
+        except (ConfigError, RunDirectoryError) as error:
+            raise RunError(f"{where}: {error}") from None
+        device = device or _check_device(config.numerics.device)
+        try:
+            path, engine_state, record, refused = latest_checkpoint(files.checkpoints)
+        except CheckpointError as error:
+            if not restart:
+                why = "it ended before its first checkpoint" if not checkpoints(files.checkpoints) else str(error)
+                raise RunError(f"{where}: no checkpoint to resume from ({why}); pass --restart to start it again "
+                               "(the files there are moved to previous-<time>/)") from None
+            aside = files.move_aside()
+            run = cls._start(files, config, threads, reporter, device)
+            run._log(f"restarted: no checkpoint to resume from; the earlier files are in {aside.name}/")
             return run
-        path, engine_state, state, refused = latest_checkpoint(directory / "checkpoints")
-        engine = Engine.from_state(engine_state, species_table=config.species_table(),
-                                   material=config.material.material(), walls=config.silo.silo(),
-                                   gravity=(0.0, 0.0, -config.numerics.gravity), threads=threads,
-                                   skin=config.numerics.skin, device=_check_device(device or config.numerics.device))
-        run = cls(directory, config, engine, state, threads, reporter, device)
-        for line in refused:
-            run._log(f"refused {line}")
-        _keep_rows(directory / "flow.csv", state["flow_rows"])
-        _keep_rows(directory / "settling.csv", state["settle_rows"])
-        snapshots = directory / "snapshots.h5"
-        if snapshots.exists():
-            try:
-                check_file(snapshots)
-                run._snapshots = SnapshotWriter(snapshots)
-                run._snapshots.keep_first(state["snapshots"])
-            except ValueError as error:
-                damaged = snapshots.with_name(f"snapshots.damaged-{int(wallclock.time())}.h5")
-                snapshots.rename(damaged)
-                run._log(f"{error}: kept as {damaged.name}; later snapshots go to a new file")
+        state = {k: v for k, v in record.items() if k not in ("config", "tables")}
+        _check_config(where, config, record, files)
+        tables = _checked_tables(where, files, record)
+        engine = _engine(engine_state, config, threads, device)
+        run = cls(files, config, engine, state, threads, reporter, device, tables)
+        for refused_path, reason in refused:
+            run._log(f"refused {reason}; kept as {set_aside(refused_path).name}")
+        for line in run._restore_tables():
+            run._log(line)
+        run._log(run._trim_snapshots(SnapshotSeries(files.path)))
         run._log(f"resumed from {path.name} (phase {state['phase']}, t = {engine.time:.6g} s) on the {engine.device}")
         run._log_threads()
         return run
@@ -178,59 +214,114 @@ class SiloRun:
         ``bed`` (one that stopped at the opening, see :meth:`run`). ``config`` may differ from the
         bed's only in what acts after the opening (``DISCHARGE_KEYS``), so that one settled bed
         serves a sweep over orifice radii exactly as the paper's protocol would for each."""
-        bed, directory = Path(bed), Path(directory)
+        bed_files, files = RunDirectory(bed), RunDirectory(directory)
+        device = _check_device(device or config.numerics.device)
+        _check_threads(threads)
         try:
-            bed_config = load_config(bed / "config.toml")
-        except ConfigError as error:
+            bed_config = config_from_dict(bed_files.config_data(), str(bed_files.file("config.toml")))
+        except (ConfigError, RunDirectoryError, OSError) as error:
             raise RunError(f"bed {bed}: {error}") from None
-        mismatch = _first_difference(_before_opening(bed_config), _before_opening(config))
+        mismatch = _differences(_before_opening(bed_config), _before_opening(config))
         if mismatch:
-            raise RunError(f"bed {bed} was settled with {mismatch[0]} = {mismatch[1]!r}, the run asks for "
-                           f"{mismatch[2]!r}")
-        if not checkpoints(bed / "checkpoints"):
-            raise RunError(f"bed {bed} has no checkpoint: it has not settled yet")
-        path, engine_state, state, _ = latest_checkpoint(bed / "checkpoints")
-        if not _at_opening(state):
-            raise RunError(f"bed {bed} is not stopped at the opening of the orifice (phase {state['phase']}, "
-                           f"row {state['row']})")
-        existing = [name for name in (*RUN_FILES, "checkpoints") if (directory / name).exists()]
+            key, was, asked = mismatch[0]
+            raise RunError(f"bed {bed} was settled with {key} = {was!r}, the run asks for {asked!r}")
+        try:
+            path, engine_state, record, _ = latest_checkpoint(bed_files.checkpoints)
+        except CheckpointError:
+            raise RunError(f"bed {bed} has no usable checkpoint: it has not settled yet") from None
+        if not _at_opening(record):
+            raise RunError(f"bed {bed} is not stopped at the opening of the orifice (phase {record['phase']}, "
+                           f"row {record['row']})")
+        existing = _existing(files)
         if existing:
-            raise RunError(f"{directory} already holds a run ({existing[0]}); resume it instead")
-        directory.mkdir(parents=True, exist_ok=True)
-        engine = Engine.from_state(engine_state, species_table=config.species_table(),
-                                   material=config.material.material(), walls=config.silo.silo(),
-                                   gravity=(0.0, 0.0, -config.numerics.gravity), threads=threads,
-                                   skin=config.numerics.skin, device=_check_device(device or config.numerics.device))
+            raise RunError(f"{files.path} already holds a run ({existing[0]}); resume it instead")
+        tables = _checked_tables(f"bed {bed}", bed_files, record)
+        state = {k: v for k, v in record.items() if k not in ("config", "tables")}
         state["wall_time"] = 0.0  # the branch's own stepping; the bed's is in the bed's directory
         state["thread_steps"] = {}
-        run = cls(directory, config, engine, state, threads, reporter, device)
-        (directory / "config.toml").write_text(config.to_toml())
-        _write_json(directory / "resolved.json", config.resolved())
-        run._write_headers()
-        shutil.copyfile(bed / "settling.csv", directory / "settling.csv")
-        if (bed / "snapshots.h5").exists():  # the bed's phases, so the opening time is known to cg
-            shutil.copyfile(bed / "snapshots.h5", directory / "snapshots.h5")
-            run._snapshots = SnapshotWriter(directory / "snapshots.h5")
-            run._snapshots.keep_first(state["snapshots"])
-        run._log(f"branched from the settled bed {bed} ({path.name}): R = {config.silo.orifice_radius:.4g} m, "
-                 f"outlet {config.protocol.outlet_mode}")
-        run._log_threads()
-        run._checkpoint()
+        engine = _engine(engine_state, config, threads, device)
+        made = _make(files)
+        try:
+            run = cls(files, config, engine, state, threads, reporter, device, tables)
+            files.write_text("config.toml", config.to_toml())
+            files.write_json("resolved.json", config.resolved())
+            run._write_tables()
+            run._copy_snapshots(SnapshotSeries(bed_files.path))  # the bed's phases: cg knows the opening
+            run._log(f"branched from the settled bed {bed} ({path.name}): R = {config.silo.orifice_radius:.4g} m, "
+                     f"outlet {config.protocol.outlet_mode}")
+            run._log_threads()
+            run._checkpoint()
+        except OSError as error:
+            _undo(files, made)
+            raise RunError(os_error_line(error, files.path)) from None
+        except BaseException:
+            _undo(files, made)
+            raise
         return run
 
+    def close(self) -> None:
+        """Give up the directory's lock (the end of :meth:`run` does it)."""
+        self.files.lock.release()
+
     # ------------------------------------------------------------------ files
-    def _write_headers(self):
-        (self.directory / "flow.csv").write_text(",".join(FLOW_COLUMNS) + "\n")
-        (self.directory / "settling.csv").write_text(",".join(SETTLE_COLUMNS) + "\n")
+    def _write_tables(self) -> None:
+        for name, text in self.tables.items():
+            self.files.write_text(name, text)
+
+    def _restore_tables(self) -> list[str]:
+        """Make each table on disk the checkpoint's; lines saying what was done."""
+        lines = []
+        for name, text in self.tables.items():
+            on_disk = self.files.table_text(name)
+            if on_disk == text:
+                continue
+            if on_disk is not None and on_disk.startswith(text):
+                lines.append(f"{name}: {on_disk.count(chr(10)) - text.count(chr(10))} row(s) after the checkpoint cut")
+            elif on_disk is None or text.startswith(on_disk):
+                lines.append(f"{name}: {'missing' if on_disk is None else 'cut short'}; restored from the checkpoint")
+            else:
+                kept = self.files.file(f"{name}.replaced-{wallclock.strftime('%Y%m%d-%H%M%S')}")
+                self.files.file(name).rename(kept)
+                lines.append(f"{name} disagreed with the checkpoint: kept as {kept.name}, restored from the "
+                             "checkpoint")
+            self.files.write_text(name, text)
+        return lines
+
+    def _trim_snapshots(self, series: SnapshotSeries) -> str:
+        """Make the run's snapshot series the checkpoint's first ``snapshots`` (a run written
+        before keeps its ``snapshots.h5`` untouched; the ones the run keeps are copied out)."""
+        count = self.state["snapshots"]
+        if series.path.is_dir() or not series.exists:
+            self._snapshots.keep_first(count)
+        else:
+            return self._copy_snapshots(series)
+        have = [e["index"] for e in series.list()] if series.exists else []
+        missing = sorted(set(range(count)) - set(have))
+        return f"snapshots: {count} kept" + (f"; missing: {missing}" if missing else "")
+
+    def _copy_snapshots(self, series: SnapshotSeries) -> str:
+        """Copy the first ``snapshots`` of another series (a bed's, or a ``snapshots.h5``)."""
+        count = self.state["snapshots"]
+        self._snapshots.keep_first(0)
+        if not series.exists:
+            return f"snapshots: none to copy from {series.path}"
+        try:
+            for snapshot in series.list():
+                if snapshot["index"] < count:
+                    self._snapshots.copy_from(series, snapshot["index"])
+        except ValueError as error:
+            return f"snapshots: {error}; later snapshots are written from index {count} on"
+        return f"snapshots: {count} copied from {series.path}" + (f" ({'; '.join(series.damaged)})"
+                                                                   if series.damaged else "")
 
     def _append(self, name: str, values) -> None:
-        with open(self.directory / name, "a") as f:
-            f.write(",".join(v if isinstance(v, str) else repr(float(v)) for v in values) + "\n")
+        line = ",".join(v if isinstance(v, str) else repr(float(v)) for v in values) + "\n"
+        self.tables[name] += line
+        self.state[ROW_COUNTERS[name]] += 1
+        self.files.append_row(name, line)
 
     def _log(self, message: str) -> None:
-        stamp = wallclock.strftime("%Y-%m-%d %H:%M:%S")
-        with open(self.directory / "log.txt", "a") as f:
-            f.write(f"{stamp} {message}\n")
+        self.files.log(message)
         self.reporter.event(message)
 
     def _count_thread_steps(self) -> dict:
@@ -264,22 +355,22 @@ class SiloRun:
     def _snapshot(self) -> None:
         e = self.engine
         particles, tables = snapshot_arrays(e, self.config.output.snapshot_contacts)
-        if self._snapshots is None:
-            self._snapshots = SnapshotWriter(self.directory / "snapshots.h5", {
-                "config": self.config.to_toml(), "resolved": json.dumps(self.config.resolved())})
-        self._snapshots.append(e.time, e.steps, self.state["phase"], particles, **tables)
+        opening = self.state["discharge_start_step"]
+        extra = {} if opening is None else {"opening_time": opening * e.dt}
+        self._snapshots.append(e.time, e.steps, self.state["phase"], particles, **tables,
+                               index=self.state["snapshots"], **extra)
         self.state["snapshots"] += 1
 
     def _checkpoint(self) -> None:
         self._count_thread_steps()
         self.state["rng"] = self.rng.bit_generator.state
-        write_checkpoint(self.directory / "checkpoints", self.engine.state(), self.state,
-                         keep=self.config.output.keep_checkpoints)
+        record = {**self.state, "config": _comparable(self.config), "tables": self.tables}
+        write_checkpoint(self.files.checkpoints, self.engine.state(), record, keep=self.config.output.keep_checkpoints)
 
     def _status(self, **values) -> None:
-        _write_json(self.directory / "status.json", {"phase": self.state["phase"], "time": self.engine.time,
-                                                      "steps": self.engine.steps, "particles": self.engine.n,
-                                                      "threads": self.thread_report(), **values})
+        self.files.write_json("status.json", {"phase": self.state["phase"], "time": self.engine.time,
+                                              "steps": self.engine.steps, "particles": self.engine.n,
+                                              "threads": self.thread_report(), **values})
 
     # ------------------------------------------------------------------ protocol
     def _gas(self) -> None:
@@ -303,6 +394,7 @@ class SiloRun:
         """One row of time steps; returns the wall time it took."""
         start = wallclock.perf_counter()
         self.engine.step(self.row_steps, on_outlet=self._outlet)
+        self.engine.check_health()
         elapsed = wallclock.perf_counter() - start
         self.state["wall_time"] += elapsed
         return elapsed
@@ -319,7 +411,6 @@ class SiloRun:
             ratio = (kinetic + rotational) / potential if potential > 0 else math.inf
             t = self.state["row"] * self.row_time
             self._append("settling.csv", (self.engine.time, phase, kinetic, rotational, potential, ratio))
-            self.state["settle_rows"] += 1
             self.reporter.update(self, phase=phase, time=t, ratio=ratio, threshold=c.settle_threshold,
                                  psps=n * self.row_steps / max(elapsed, 1e-12), n_in_silo=self.engine.n)
             self._status(ratio=ratio)
@@ -395,7 +486,6 @@ class SiloRun:
             self.state["row"] += 1
             row = self._measure()
             self._append("flow.csv", [row[k] for k in FLOW_COLUMNS])
-            self.state["flow_rows"] += 1
             self.reporter.update(self, phase="discharge", time=row["t"], duration=rows * self.row_time,
                                  psps=n * self.row_steps / max(elapsed, 1e-12), n_in_silo=row["n_in_silo"],
                                  W_f=row["W_f"])
@@ -416,7 +506,7 @@ class SiloRun:
 
     def summary(self) -> dict:
         c = self.config
-        flow = summarize_flow(read_table(self.directory / "flow.csv"), c.silo.cylinder_radius, self.species.density,
+        flow = summarize_flow(self.files.table("flow.csv"), c.silo.cylinder_radius, self.species.density,
                               c.measurements.steady_blocks, surface=c.protocol.outlet_mode == "remove")
         return {"flow": flow, "settling": self.state["settling"],
                 "discharged_mass": self.state["mass_out"],
@@ -436,44 +526,63 @@ class SiloRun:
         :meth:`branch`; the last checkpoint is that moment) and return None."""
         if until not in (None, "discharge"):
             raise ValueError(f"until = {until!r}: only 'discharge' (stop at the opening) is possible")
+        if not self.files.lock.held:
+            _lock(self.files)
         self.reporter.start(self)
         try:
-            if self.engine is None:
-                self._gas()
-                self._snapshot()
-                self._checkpoint()
-            while self.state["phase"] != "done":
-                phase = self.state["phase"]
-                if until == phase and self.at_opening:
-                    self._status()
-                    self._log("stopped at the opening of the orifice (a settled bed)")
-                    return None
-                if phase == "settle_monodisperse":
-                    self._settle()
-                    self._snapshot()
-                    self._reduce_sizes()
-                elif phase == "settle_polydisperse":
-                    self._settle()
-                    self._snapshot()
-                elif phase == "discharge":
-                    self._discharge()
-                self._next_phase()
-            summary = self.summary()
-            _write_json(self.directory / "summary.json", summary)
-            self._status()
-            flow = summary["flow"]
-            if flow.get("steady"):
-                self._log("done: " + ", ".join(f"{k} = {flow[k]['mean']:.4g} ± {flow[k]['uncertainty']:.2g} kg/s"
-                                               for k in ("W_f", "W_r") if k in flow))
-            else:
-                self._log("done: no steady flow window found")
-            if summary["threads"]["device"] == "cpu":
-                shares = thread_shares(summary["threads"]["steps_by_threads"])
-                self._log("stepped on " + ", ".join(f"{k} thread{'s' if k != '1' else ''} for {share:.0f} %"
-                                                    for k, share in shares) + " of the steps")
-            return summary
+            return self._run(until)
+        except NumericalError as error:
+            self._log(f"stopped: {error}")
+            self._status(error=str(error))
+            raise RunError(f"{self.directory}: {error}; the last checkpoint is intact") from None
+        except OSError as error:
+            where = os_error_line(error, getattr(error, "filename", None) or self.directory)
+            if checkpoints(self.files.checkpoints):
+                fix = "free space" if error.errno == errno.ENOSPC else "fix that"
+                raise RunError(f"{where}; the run stopped, its last checkpoint is intact ({fix}, then --resume)") \
+                    from None
+            if self._made:  # nothing worth keeping yet: leave no half-made directory behind
+                _undo(self.files, True)
+            raise RunError(f"{where}; the run stopped before its first checkpoint") from None
         finally:
             self.reporter.stop()
+            self.files.lock.release()
+
+    def _run(self, until: str | None) -> dict | None:
+        if self.engine is None:
+            self._gas()
+            self._snapshot()
+            self._checkpoint()
+        while self.state["phase"] != "done":
+            phase = self.state["phase"]
+            if until == phase and self.at_opening:
+                self._status()
+                self._log("stopped at the opening of the orifice (a settled bed)")
+                return None
+            if phase == "settle_monodisperse":
+                self._settle()
+                self._snapshot()
+                self._reduce_sizes()
+            elif phase == "settle_polydisperse":
+                self._settle()
+                self._snapshot()
+            elif phase == "discharge":
+                self._discharge()
+            self._next_phase()
+        summary = self.summary()
+        self.files.write_json("summary.json", summary)
+        self._status()
+        flow = summary["flow"]
+        if flow.get("steady"):
+            self._log("done: " + ", ".join(f"{k} = {flow[k]['mean']:.4g} ± {flow[k]['uncertainty']:.2g} kg/s"
+                                           for k in ("W_f", "W_r") if k in flow))
+        else:
+            self._log("done: no steady flow window found")
+        if summary["threads"]["device"] == "cpu":
+            shares = thread_shares(summary["threads"]["steps_by_threads"])
+            self._log("stepped on " + ", ".join(f"{k} thread{'s' if k != '1' else ''} for {share:.0f} %"
+                                                for k, share in shares) + " of the steps")
+        return summary
 
 
 DISCHARGE_KEYS = {"silo": ("orifice_radius",), "protocol": ("discharge_duration", "outlet_mode"),
@@ -495,6 +604,99 @@ def _check_device(device: str) -> str:
         raise RunError(str(error)) from None
 
 
+def _check_threads(threads) -> None:
+    """Refuse a thread count the engine would refuse, before anything is written."""
+    if threads is not None and not (1 <= int(threads) <= numba.config.NUMBA_NUM_THREADS):
+        raise RunError(f"--threads {threads}: this machine runs 1 to {numba.config.NUMBA_NUM_THREADS} threads")
+
+
+def _existing(files: RunDirectory) -> list[str]:
+    if files.path.exists() and not files.path.is_dir():
+        raise RunError(f"--out {files.path} exists and is not a directory")
+    return files.present()
+
+
+def _make(files: RunDirectory) -> bool:
+    """Create and lock the directory; True when it was made here (so a failure can remove it)."""
+    try:
+        made = files.make()
+    except RunDirectoryError as error:
+        raise RunError(str(error)) from None
+    try:
+        _lock(files)
+    except BaseException:  # someone else's run: leave every file of it alone
+        if made:
+            shutil.rmtree(files.path, ignore_errors=True)
+        raise
+    return made
+
+
+def _lock(files: RunDirectory) -> None:
+    try:
+        files.lock.acquire()
+    except RunDirectoryError as error:
+        raise RunError(str(error)) from None
+    except OSError as error:
+        raise RunError(os_error_line(error, files.path)) from None
+
+
+def _undo(files: RunDirectory, made: bool) -> None:
+    """After a failed start: remove the directory if it was made for this run, else what was written."""
+    files.lock.release()
+    try:
+        if made:
+            shutil.rmtree(files.path)
+        else:
+            files.remove_run_files()
+            files.file(".lock").unlink(missing_ok=True)
+    except OSError:
+        pass
+
+
+def _engine(engine_state, config: Config, threads, device: str) -> Engine:
+    return Engine.from_state(engine_state, species_table=config.species_table(), material=config.material.material(),
+                             walls=config.silo.silo(), gravity=(0.0, 0.0, -config.numerics.gravity), threads=threads,
+                             skin=config.numerics.skin, device=device)
+
+
+def _check_config(where: str, config: Config, record: dict, files: RunDirectory) -> None:
+    """Refuse a config.toml that is not the one the checkpoint was made with (naming the keys)."""
+    if "config" in record:
+        changed = _differences(record["config"], _comparable(config))
+    else:  # a checkpoint written before configs were recorded: the derived values must agree
+        try:
+            resolved = files.resolved()
+        except RunDirectoryError:
+            resolved = None
+        changed = [] if resolved is None or resolved == json.loads(json.dumps(config.resolved())) else \
+            [("(derived values in resolved.json)", "", "")]
+    if changed:
+        keys = ", ".join(f"{key} {was!r} → {now!r}" if key[0] != "(" else key for key, was, now in changed[:4])
+        more = f" and {len(changed) - 4} more" if len(changed) > 4 else ""
+        raise RunError(f"{where}: config.toml was changed since the checkpoint ({keys}{more}); put it back, or start "
+                       "a new run with the new config")
+
+
+def _checked_tables(where: str, files: RunDirectory, record: dict) -> dict:
+    """The tables as the checkpoint recorded them; for a checkpoint written before tables were
+    recorded, the files cut to its rows (refused when a file has fewer)."""
+    if "tables" in record:
+        return dict(record["tables"])
+    tables = {}
+    for name, counter in ROW_COUNTERS.items():
+        try:
+            text = files.table_text(name)
+        except RunDirectoryError as error:
+            raise RunError(f"{where}: {error}") from None
+        rows = record[counter]
+        lines = (text or "").splitlines(keepends=True)
+        if len(lines) < rows + 1:
+            raise RunError(f"{where}: {name} has {max(0, len(lines) - 1)} row(s), the checkpoint needs {rows}: it was "
+                           "cut or deleted (this checkpoint predates the tables' copy in checkpoints)")
+        tables[name] = "".join(lines[: rows + 1])
+    return tables
+
+
 def _at_opening(state: dict) -> bool:
     return state["phase"] == "discharge" and state["discharge_start_step"] is None
 
@@ -510,17 +712,16 @@ def _before_opening(config: Config) -> dict:
     return data
 
 
-def _first_difference(a: dict, b: dict, prefix: str = ""):
-    """(dotted key, a's value, b's value) of the first difference between nested dicts, or None."""
+def _differences(a: dict, b: dict, prefix: str = "") -> list[tuple[str, object, object]]:
+    """(dotted key, a's value, b's value) of every difference between nested dicts."""
+    out = []
     for key in sorted(set(a) | set(b)):
         x, y = a.get(key), b.get(key)
         if isinstance(x, dict) and isinstance(y, dict):
-            found = _first_difference(x, y, f"{prefix}{key}.")
-            if found:
-                return found
+            out += _differences(x, y, f"{prefix}{key}.")
         elif x != y:
-            return f"{prefix}{key}", x, y
-    return None
+            out.append((f"{prefix}{key}", x, y))
+    return out
 
 
 def snapshot_arrays(engine, contacts: bool = True) -> tuple[dict, dict]:
@@ -540,23 +741,34 @@ def snapshot_arrays(engine, contacts: bool = True) -> tuple[dict, dict]:
 
 
 def run_directory_info(directory: str | Path) -> dict:
-    """What a run directory holds: config, phase, progress, summary, snapshots, checkpoints."""
-    directory = Path(directory)
-    if not (directory / "config.toml").exists():
-        raise RunError(f"{directory}: not a siloflow run directory (config.toml is missing)")
-    info: dict = {"directory": str(directory)}
-    for name in ("status", "summary", "resolved"):
-        path = directory / f"{name}.json"
-        if path.exists():
-            info[name] = json.loads(path.read_text())
-    info["config"] = load_config(directory / "config.toml")
-    snapshots = directory / "snapshots.h5"
-    if snapshots.exists():
+    """What a run directory holds: config, phase, progress, summary, snapshots, checkpoints. A
+    damaged file is reported under ``problems`` instead of failing the whole."""
+    files = RunDirectory(directory)
+    try:
+        files.require_run()
+        config = config_from_dict(files.config_data(), str(files.file("config.toml")))
+    except (RunDirectoryError, ConfigError) as error:
+        raise RunError(str(error)) from None
+    info: dict = {"directory": str(files.path), "config": config, "problems": []}
+    for name, read in (("status", files.status), ("summary", files.summary), ("resolved", files.resolved)):
         try:
-            info["snapshots"] = list_snapshots(snapshots)
+            value = read()
+        except RunDirectoryError as error:
+            info["problems"].append(str(error))
+            continue
+        if value is not None:
+            info[name] = value
+    series = files.snapshots
+    if series.exists:
+        try:
+            info["snapshots"] = series.list()
         except ValueError as error:
-            info["snapshots_error"] = str(error)
-    info["checkpoints"] = [p.name for p in checkpoints(directory / "checkpoints")]
-    flow = directory / "flow.csv"
-    info["flow_rows"] = max(0, len(flow.read_text().splitlines()) - 1) if flow.exists() else 0
+            info["problems"].append(str(error))
+        info["problems"] += series.damaged
+    info["checkpoints"] = [p.name for p in checkpoints(files.checkpoints)]
+    try:
+        info["flow_rows"] = files.table_rows("flow.csv")
+    except RunDirectoryError as error:
+        info["problems"].append(str(error))
+        info["flow_rows"] = 0
     return info

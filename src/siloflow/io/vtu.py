@@ -7,7 +7,20 @@ from pathlib import Path
 import meshio
 import numpy as np
 
+from .durable import replace_durably
 from .snapshots import Snapshot
+
+
+def _write(mesh: meshio.Mesh, path) -> None:
+    """Write through a temporary file: a full disk or a kill never leaves half a file at ``path``."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp")
+    try:
+        mesh.write(str(tmp), file_format="vtu")
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    replace_durably(tmp, path)
 
 
 def snapshot_to_vtu(snapshot: Snapshot, path: str | Path, contacts_path: str | Path | None = None) -> list[Path]:
@@ -21,8 +34,7 @@ def snapshot_to_vtu(snapshot: Snapshot, path: str | Path, contacts_path: str | P
     point_data = {"id": snapshot.id.astype(np.int64), "species": snapshot.species.astype(np.int32),
                   "radius": snapshot.radius, "velocity": snapshot.velocity,
                   "angular_velocity": snapshot.angular_velocity, "orientation": snapshot.orientation}
-    meshio.Mesh(points, [("vertex", np.arange(n, dtype=np.int64)[:, None])], point_data=point_data).write(
-        str(path), file_format="vtu")
+    _write(meshio.Mesh(points, [("vertex", np.arange(n, dtype=np.int64)[:, None])], point_data=point_data), path)
     written = [Path(path)]
     if contacts_path is not None:
         if snapshot.contacts is None:
@@ -35,6 +47,6 @@ def snapshot_to_vtu(snapshot: Snapshot, path: str | Path, contacts_path: str | P
         unit = branch / np.maximum(np.linalg.norm(branch, axis=1, keepdims=True), 1e-300)
         cell_data = {"force": [c.force], "normal_force": [np.abs(np.sum(c.force * unit, axis=1))],
                      "overlap": [c.overlap]}
-        meshio.Mesh(points, [("line", lines)], cell_data=cell_data).write(str(contacts_path), file_format="vtu")
+        _write(meshio.Mesh(points, [("line", lines)], cell_data=cell_data), contacts_path)
         written.append(Path(contacts_path))
     return written

@@ -14,6 +14,7 @@ import time
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 
+from ..io.rundir import RunDirectory
 from .figures import CAPTIONS, FIGURES
 from .results import SweepResults, load_results, tables
 
@@ -159,7 +160,7 @@ def build_report(directory: str | Path, failed: dict | None = None) -> Path:
                          f"{html.escape(result)}</p></figure>")
     parts += ["<h2>Plan</h2>", f"<pre>{html.escape((directory / 'plan.toml').read_text())}</pre>",
               "<h2>Run configuration (the settled bed)</h2>",
-              f"<pre>{html.escape(_read(directory / 'runs' / 'bed' / 'config.toml'))}</pre>",
+              f"<pre>{html.escape(_bed_config(directory))}</pre>",
               "<h2>Versions</h2>", _table(["", ""], [[html.escape(k), html.escape(str(v))] for k, v in versions.items()]),
               "</body></html>"]
     path = directory / "report.html"
@@ -180,5 +181,6 @@ def _finite(value):
     return value
 
 
-def _read(path: Path) -> str:
-    return path.read_text() if path.exists() else "(not written)"
+def _bed_config(directory: Path) -> str:
+    bed = RunDirectory(directory / "runs" / "bed")
+    return bed.config_text() if bed.is_run else "(not written)"

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
-from ..analysis.flow import read_table
+from ..io.rundir import RunDirectory
 from ..analysis.paper import (axis_profile, beverloo_fit, orifice_profile, profile_residual, sqrt_fit,
                               transition_height)
 
@@ -97,11 +97,12 @@ def load_results(directory: str | Path) -> SweepResults:
                            apertures=manifest["apertures"], reference_apertures=manifest["reference_apertures"],
                            widths=manifest["widths"])
     for run in manifest["runs"]:
-        path = directory / run["path"]
+        files = RunDirectory(directory / run["path"])
         key = (run["aperture"], run["mode"])
-        if (path / "summary.json").exists():
-            results.summary[key] = json.loads((path / "summary.json").read_text())
-            results.flow[key] = read_table(path / "flow.csv")
+        summary = files.summary()
+        if summary is not None:
+            results.summary[key] = summary
+            results.flow[key] = files.table("flow.csv")
         else:
             results.missing.append(run["path"])
     for entry in manifest["fields"]:

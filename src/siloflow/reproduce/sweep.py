@@ -40,7 +40,10 @@ def _client(scheduler: str | None, workers: int):
     from dask.distributed import Client, LocalCluster
 
     if scheduler:
-        return Client(scheduler), None
+        try:
+            return Client(scheduler, timeout="10s"), None
+        except (OSError, ValueError) as error:  # TimeoutError is an OSError; a malformed address a ValueError
+            raise PlanError(f"--scheduler {scheduler}: no Dask scheduler answers there ({error})") from None
     cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None)
     return Client(cluster), cluster
 
@@ -89,16 +92,22 @@ def run_sweep(plan: Plan, out: str | Path, scheduler: str | None = None, workers
     runs alone, every core); on another cluster every core of its worker's machine."""
     from dask.distributed import as_completed
 
-    out = prepare(plan, out)
     cores = os.cpu_count() or 1
     workers = workers or cores
     if workers < 1:
         raise PlanError(f"--workers {workers!r} must be at least 1")
+    remote = _client(scheduler, workers) if scheduler else None  # refused before anything is written
+    try:
+        out = prepare(plan, out)
+    except BaseException:
+        if remote:
+            remote[0].close()
+        raise
     threads = max(1, cores // workers) if scheduler is None else None  # remote workers: all their cores
     r_b = plan.big_radius
     runs, fields = out / "runs", out / "fields"
     outcome = SweepOutcome(out)
-    client, cluster = _client(scheduler, workers)
+    client, cluster = remote or _client(None, workers)
     try:
         futures, after = {}, {}
 

@@ -7,35 +7,34 @@ directory holding a run of a different configuration is refused rather than over
 
 from __future__ import annotations
 
-import json
-import shutil
 import time
 from pathlib import Path
 
 import numba
 
 from ..cg import coarse_grain_source, open_run, write_fields
-from ..experiments import Config, RunError, SiloRun, load_config
+from ..experiments import Config, RunError, SiloRun, config_from_dict
 from ..experiments.checkpoint import checkpoints
-from ..experiments.silo import RUN_FILES
+from ..io.rundir import RunDirectory
 from .plan import Plan
 
 
-def _check_same(directory: Path, config: Config) -> None:
-    existing = load_config(directory / "config.toml")
+def _check_same(files: RunDirectory, config: Config) -> None:
+    existing = config_from_dict(files.config_data(), str(files.file("config.toml")))
     if existing.model_dump(exclude={"preset"}) != config.model_dump(exclude={"preset"}):
-        raise RunError(f"{directory} holds a run of another configuration; use a new --out")
+        raise RunError(f"{files.path} holds a run of another configuration; use a new --out")
 
 
 def settle_bed(plan: Plan, directory: str | Path, threads: int | None = None) -> dict:
     """Gas, settling, size reduction and settling again (SPEC §5.1–4), stopped at the opening."""
-    directory = Path(directory)
+    files = RunDirectory(directory)
     start = time.perf_counter()
     config = plan.base_config()
-    if (directory / "config.toml").exists():
-        _check_same(directory, config)
-        run = SiloRun.resume(directory, threads=threads)
+    if files.is_run:
+        _check_same(files, config)
+        run = SiloRun.resume(directory, threads=threads, restart=True)  # the sweep's own directory
         if run.at_opening:
+            run.close()
             return {"task": "bed", "skipped": True}
     else:
         run = SiloRun.create(config, directory, threads=threads)
@@ -47,19 +46,18 @@ def discharge(plan: Plan, bed: str | Path, directory: str | Path, aperture: floa
               threads: int | None = None, _after=None) -> dict:
     """One discharge from the settled bed with orifice radius ``aperture`` (r_b) in ``mode``
     ("remove" or "reinsert"); returns its summary. ``_after`` only orders the task after the bed's."""
-    directory = Path(directory)
+    files = RunDirectory(directory)
     start = time.perf_counter()
     config = plan.discharge_config(aperture, mode)
-    if (directory / "config.toml").exists():
-        _check_same(directory, config)
-    if (directory / "summary.json").exists():
-        return {**json.loads((directory / "summary.json").read_text()), "task": directory.name, "skipped": True}
-    if checkpoints(directory / "checkpoints"):
+    if files.is_run:
+        _check_same(files, config)
+    summary = files.summary()
+    if summary is not None:
+        return {**summary, "task": files.path.name, "skipped": True}
+    if checkpoints(files.checkpoints):
         run = SiloRun.resume(directory, threads=threads)
     else:
-        for name in RUN_FILES:  # a branch interrupted before its first checkpoint: start it again
-            (directory / name).unlink(missing_ok=True)
-        shutil.rmtree(directory / "checkpoints", ignore_errors=True)
+        files.move_aside()  # a branch interrupted before its first checkpoint: start it again
         run = SiloRun.branch(bed, config, directory, threads=threads)
     summary = run.run()
     return {**summary, "task": directory.name, "skipped": False, "task_time": time.perf_counter() - start}
@@ -75,10 +73,11 @@ def coarse_grain(run_directory: str | Path, path: str | Path, width: float, grid
     start = time.perf_counter()
     if threads:
         numba.set_num_threads(threads)
-    run_directory = Path(run_directory)
-    summary = json.loads((run_directory / "summary.json").read_text())
-    t_min = None if summary["flow"].get("steady") else 0.25 * load_config(
-        run_directory / "config.toml").protocol.discharge_duration
+    files = RunDirectory(run_directory)
+    summary = files.summary()
+    if summary is None:
+        raise RunError(f"{files.path} has no summary.json: its discharge has not finished")
+    t_min = None if summary["flow"].get("steady") else 0.25 * files.config_data()["protocol"]["discharge_duration"]
     source = open_run(run_directory, t_min=t_min)
     dataset = coarse_grain_source(source, width, grid, blocks=blocks)
     dataset.attrs["steady_window"] = int(bool(summary["flow"].get("steady")))

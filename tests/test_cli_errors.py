@@ -1,0 +1,155 @@
+"""Bad input at the command line: one line naming the value or path, exit 2, nothing created or changed."""
+
+import hashlib
+import json
+import shutil
+import subprocess
+import sys
+from contextlib import contextmanager
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).parents[1] / "benchmarks"))
+import kill_points  # noqa: E402
+
+from siloflow.cli import main  # noqa: E402
+from siloflow.experiments import SiloRun, config_from_dict  # noqa: E402
+
+
+def tree(*roots: Path) -> dict:
+    """Every path under ``roots`` and the SHA-256 of each file's bytes."""
+    out = {}
+    for root in roots:
+        for p in sorted(root.rglob("*")):
+            out[str(p)] = hashlib.sha256(p.read_bytes()).hexdigest() if p.is_file() else "dir"
+    return out
+
+
+@pytest.fixture(scope="module")
+def finished(tmp_path_factory):
+    directory = tmp_path_factory.mktemp("cli") / "run"
+    SiloRun.create(config_from_dict(kill_points.CONFIG, "small", preset="tiny"), directory, threads=1).run()
+    return directory
+
+
+@contextmanager
+def tmpfs(path: Path, options: str):
+    """A small file system mounted at ``path`` (root only; the test is skipped elsewhere)."""
+    path.mkdir()
+    done = subprocess.run(["mount", "-t", "tmpfs", "-o", options, "tmpfs", str(path)], capture_output=True)
+    if done.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here ({done.stderr.decode().strip()})")
+    try:
+        yield path
+    finally:
+        subprocess.run(["umount", str(path)], check=True)
+
+
+def config_file(tmp: Path, text: str) -> str:
+    path = tmp / "bad.toml"
+    path.write_text('preset = "tiny"\n' + text)
+    return str(path)
+
+
+def run_copy(finished: Path, tmp: Path, damage=None) -> str:
+    directory = tmp / "copy"
+    shutil.copytree(finished, directory)
+    if damage:
+        damage(directory)
+    return str(directory)
+
+
+def info_without_window(directory: Path):
+    summary = json.loads((directory / "summary.json").read_text())
+    summary["flow"] = {"steady": True, "W_f": {"mean": 1.0, "uncertainty": 0.1, "unit": "kg/s"}}
+    (directory / "summary.json").write_text(json.dumps(summary))
+
+
+# (id, argv made from the temporary directory t and the finished run r, what the line must name)
+CASES = [
+    ("out under a file", lambda t, r: (t / "afile").write_text("x") and
+     ["run", "--preset", "tiny", "--out", str(t / "afile" / "run")], "afile/run: Not a directory"),
+    ("out in /proc", lambda t, r: ["run", "--preset", "tiny", "--out", "/proc/siloflow-run"], "/proc/siloflow-run"),
+    ("out in /sys", lambda t, r: ["run", "--preset", "tiny", "--out", "/sys/siloflow/run"], "/sys/siloflow"),
+    ("config is a directory", lambda t, r: ["run", str(t), "--out", str(t / "out")], "is a directory"),
+    ("binary config", lambda t, r: (t / "bin.toml").write_bytes(b"\x00\xff\xfe\x81 = 1") and
+     ["run", str(t / "bin.toml"), "--out", str(t / "out")], "bin.toml' is not UTF-8 text"),
+    ("1e9 particles", lambda t, r: ["run", config_file(t, "[particles]\ncount = 1000000000\n"), "--out",
+                                    str(t / "out")], "particles.count = 1000000000 with 7 species needs about"),
+    ("1e20 particles", lambda t, r: ["run", config_file(t, "[particles]\ncount = 100000000000000000000\n"), "--out",
+                                     str(t / "out")], "particles.count = 100000000000000000000"),
+    ("100,000 species", lambda t, r: ["run", config_file(t, "[particles]\nspecies_count = 100000\n"), "--out",
+                                      str(t / "out")], "with 100000 species needs about"),
+    ("k_n = 1e300", lambda t, r: ["run", config_file(t, "[material]\nnormal_stiffness = 1e300\n"), "--out",
+                                  str(t / "out")], "normal_stiffness = 1e+300"),
+    ("density = 1e-300", lambda t, r: ["run", config_file(t, "[particles]\ndensity = 1e-300\n"), "--out",
+                                       str(t / "out")], "particles.density = 1e-300"),
+    ("dt = inf", lambda t, r: ["run", config_file(t, "[numerics]\ndt = inf\nforce_dt = true\n"), "--out",
+                               str(t / "out")], "numerics.dt = inf"),
+    ("--threads 999", lambda t, r: ["run", "--preset", "tiny", "--out", str(t / "out"), "--threads", "999"],
+     "--threads 999"),
+    ("--workers 0", lambda t, r: ["reproduce", "--out", str(t / "sweep"), "--workers", "0"], "--workers 0"),
+    ("unreachable scheduler", lambda t, r: ["reproduce", "--out", str(t / "sweep"), "--scheduler",
+                                            "tcp://127.0.0.1:9"], "--scheduler tcp://127.0.0.1:9"),
+    ("info: corrupt status.json", lambda t, r: ["info", run_copy(r, t, lambda d: (d / "status.json").write_bytes(
+        b"\x00garbage"))], "status.json is damaged"),
+    ("info: binary flow.csv", lambda t, r: ["info", run_copy(r, t, lambda d: (d / "flow.csv").write_bytes(
+        b"\xff\xfe\x00\x01"))], "flow.csv is damaged"),
+    ("info: summary without window", lambda t, r: ["info", run_copy(r, t, info_without_window)],
+     "summary.json is incomplete"),
+    ("export --time -100", lambda t, r: ["export-vtu", run_copy(r, t), "--time", "-100"], "--time -100.0"),
+    ("export --time 1e9", lambda t, r: ["export-vtu", run_copy(r, t), "--time", "1e9"], "--time 1000000000.0"),
+    ("export --time nan", lambda t, r: ["export-vtu", run_copy(r, t), "--time", "nan"], "--time nan"),
+    ("cg --width 1e6", lambda t, r: ["cg", run_copy(r, t), "--width", "1e6"], "--width 1e6"),
+    ("cg --t-min nan", lambda t, r: ["cg", run_copy(r, t), "--width", "1rb", "--t-min", "nan"], "--t-min nan"),
+    ("cg --width -1rb", lambda t, r: ["cg", run_copy(r, t), "--width", "-1rb"], "width '-1rb' must be a positive"),
+]
+
+
+@pytest.mark.parametrize("make, names", [c[1:] for c in CASES], ids=[c[0] for c in CASES])
+def test_one_line_exit_2_nothing_changed(make, names, finished, tmp_path, capsys):
+    argv = make(tmp_path, finished)
+    before = tree(tmp_path, finished)
+    capsys.readouterr()
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("siloflow: error: ") and names in err[0], err
+    assert tree(tmp_path, finished) == before
+
+
+def test_read_only_file_system(finished, tmp_path, capsys):
+    copy = run_copy(finished, tmp_path)
+    with tmpfs(tmp_path / "ro", "size=4m") as ro:
+        shutil.copytree(finished, ro / "finished")
+        shutil.copytree(finished, ro / "unfinished")
+        (ro / "unfinished" / "summary.json").unlink()
+        subprocess.run(["mount", "-o", "remount,ro", str(ro)], check=True)
+        before = tree(ro)
+        assert main(["run", "--resume", str(ro / "finished")]) == 0  # it is finished: nothing to write
+        assert "nothing to do" in capsys.readouterr().out
+        assert main(["run", "--resume", str(ro / "unfinished")]) == 2
+        (line,) = capsys.readouterr().err.strip().splitlines()
+        assert "unfinished" in line and "Read-only file system" in line, line
+        assert tree(ro) == before
+    with tmpfs(tmp_path / "ro2", "ro,size=1m") as ro:
+        for argv in (["run", "--preset", "tiny", "--out", str(ro / "run")],
+                     ["cg", copy, "--width", "1rb", "--out", str(ro / "fields.nc")],
+                     ["export-vtu", copy, "--out", str(ro / "last.vtu")]):
+            assert main(argv) == 2
+            (line,) = capsys.readouterr().err.strip().splitlines()
+            assert "Read-only file system" in line and str(ro) in line, line
+        assert list(ro.iterdir()) == []
+
+
+def test_full_disk(finished, tmp_path, capsys):
+    """A disk that fills up: a new run leaves nothing behind, cg and export-vtu no partial file."""
+    copy = run_copy(finished, tmp_path)
+    with tmpfs(tmp_path / "full", "size=16k") as full:
+        for argv in (["run", "--preset", "tiny", "--out", str(full / "run"), "--plain"],
+                     ["cg", copy, "--width", "1rb", "--out", str(full / "fields.nc"), "--plain"],
+                     ["export-vtu", copy, "--out", str(full / "last.vtu")]):
+            assert main(argv) == 2
+            errors = [line for line in capsys.readouterr().err.strip().splitlines()]
+            assert len(errors) == 1 and "no space left on the device" in errors[0], errors
+            assert list(full.iterdir()) == [], argv
