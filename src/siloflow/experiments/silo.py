@@ -62,6 +62,11 @@ def _new_state() -> dict:
             "discharge_start_step": None}
 
 
+def _run_state(record: dict) -> dict:
+    """The run's own state in a checkpoint's record (less the config and tables it also carries)."""
+    return {k: v for k, v in record.items() if k not in ("config", "tables")}
+
+
 def _comparable(config: Config) -> dict:
     """What a config computes: all of it but the preset's name and the device it runs on."""
     data = config.model_dump(mode="json")
@@ -193,7 +198,7 @@ class SiloRun:
             run = cls._start(files, config, threads, reporter, device)
             run._log(f"restarted: no checkpoint to resume from; the earlier files are in {aside.name}/")
             return run
-        state = {k: v for k, v in record.items() if k not in ("config", "tables")}
+        state = _run_state(record)
         _check_config(where, config, record, files)
         tables = _checked_tables(where, files, record)
         engine = _engine(engine_state, config, threads, device)
@@ -236,7 +241,7 @@ class SiloRun:
         if existing:
             raise RunError(f"{files.path} already holds a run ({existing[0]}); resume it instead")
         tables = _checked_tables(f"bed {bed}", bed_files, record)
-        state = {k: v for k, v in record.items() if k not in ("config", "tables")}
+        state = _run_state(record)
         state["wall_time"] = 0.0  # the branch's own stepping; the bed's is in the bed's directory
         state["thread_steps"] = {}
         engine = _engine(engine_state, config, threads, device)
