@@ -81,6 +81,19 @@ def test_kills_at_sampled_write_points_resume_byte_identical(tmp_path):
     assert result["failures"] == []
 
 
+@pytest.mark.skipif(shutil.which("strace") is None, reason="strace is not installed (.ci/run installs it)")
+def test_a_kill_while_the_resume_trims_the_snapshots(runs, interrupted):
+    """The snapshot taken after the checkpoint is removed by the resume (its first unlink): killed
+    right there, the run still resumes to the uninterrupted run's results."""
+    after = [e["index"] for e in list_snapshots(interrupted) if e["step"] > read_checkpoint(
+        sorted((interrupted / "checkpoints").glob("checkpoint-*.npz"))[-1])[0].steps]
+    assert after, "the fixture should leave a snapshot after its last checkpoint"
+    assert kill_points.run_driver(interrupted, "resume", inject=("unlink", 1)) in (-9, 137)
+    assert (interrupted / "snapshots" / f"{after[-1]:06d}.h5").exists()  # killed before it went
+    kill_points.run_driver(interrupted, "resume")
+    same_results(runs[0], interrupted)
+
+
 def test_the_interrupted_run_resumes_to_the_same_results(runs, interrupted):
     SiloRun.resume(interrupted, threads=1).run()
     same_results(runs[0], interrupted)
@@ -229,3 +242,19 @@ def test_a_run_written_before_resumes(runs, interrupted):
     SiloRun.resume(interrupted, threads=1).run()
     same_results(runs[0], interrupted)
     assert tree(interrupted)["snapshots.h5"] == legacy
+
+
+def test_the_cell_grid_takes_any_finite_extent(tmp_path):
+    """Without the health checks, positions of 1e33 m (finite) once overflowed the cell counts and
+    crashed the process in the rebuild; the grid now only coarsens."""
+    script = """
+from siloflow import Engine, Material, Silo, SpeciesTable
+engine = Engine([[-0.00975, 0, 0.5], [0.00975, 0, 0.5]], radii=[0.01] * 2, species_table=SpeciesTable((0.01,)),
+                material=Material(normal_stiffness=1e12), gravity=(0, 0, 0), dt=1e-3, force_dt=True,
+                walls=Silo(cylinder_radius=0.05, plate=False), health_checks=False)
+engine.step(5)
+print(abs(engine.positions[:, 0]).max())
+"""
+    done = subprocess.run([sys.executable, "-W", "ignore", "-c", script], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert float(done.stdout) > 1e30

@@ -252,3 +252,32 @@ def test_the_protocol_on_the_gpu_writes_what_the_cpu_writes(tmp_path):
     assert len(list_snapshots(tmp_path / "gpu" / "snapshots")) == len(list_snapshots(tmp_path / "cpu" / "snapshots"))
     assert json.loads((tmp_path / "gpu" / "summary.json").read_text())["flow"] == \
         json.loads((tmp_path / "cpu" / "summary.json").read_text())["flow"]
+
+
+BLOW_UP = """
+from siloflow import Engine, Material, NumericalError, Silo, SpeciesTable
+for device in ("cpu", "gpu"):  # two spheres pressed together by 0.5 mm, k_n = 1e12 N/m, Δt = 1 ms
+    engine = Engine([[-0.00975, 0, 0.5], [0.00975, 0, 0.5]], radii=[0.01] * 2, species_table=SpeciesTable((0.01,)),
+                    device=device, material=Material(normal_stiffness=1e12), gravity=(0, 0, 0), dt=1e-3,
+                    force_dt=True, walls=Silo(cylinder_radius=0.05, plate=False))
+    try:
+        engine.step(5)
+    except NumericalError as error:
+        print(device, error)
+    else:
+        print(device, "no fault")
+"""
+
+
+def test_a_blow_up_stops_both_backends_before_the_grid_is_built():
+    """k_n = 1e12 N/m with Δt = 1 ms: the spheres fly out through the cylinder in one step; both
+    backends stop with a NumericalError (the GPU's kick-drift raises FAULT; a NaN bounding box
+    would hang its grid)."""
+    env = dict(os.environ, NUMBA_ENABLE_CUDASIM="1")
+    done = subprocess.run([sys.executable, "-W", "ignore", "-c", BLOW_UP], env=env, capture_output=True, text=True,
+                          timeout=600)
+    assert done.returncode == 0, done.stderr[-2000:]
+    lines = dict(line.split(" ", 1) for line in done.stdout.strip().splitlines())
+    for device in ("cpu", "gpu"):
+        assert lines[device].startswith("step ") and ("outside the cylinder" in lines[device]
+                                                      or "not finite" in lines[device]), lines

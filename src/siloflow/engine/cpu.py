@@ -501,13 +501,14 @@ def rebuild(st, p, n):
     lo0, lo1, lo2, hi0, hi1, hi2 = _bounds_loop(st.pos, n)
     max_cells = st.cell_fill.shape[0]
     h = p.cell_size
-    while True:
-        nx = int((hi0 - lo0) / h) + 1
-        ny = int((hi1 - lo1) / h) + 1
-        nz = int((hi2 - lo2) / h) + 1
-        if nx * ny * nz <= max_cells:
-            break
-        h *= 1.25  # a far outlier: coarser cells instead of a bigger table
+    # a far outlier: coarser cells instead of a bigger table (sizes compared as floats, so that no
+    # extent, however large, overflows an integer)
+    while ((math.floor((hi0 - lo0) / h) + 1.0) * (math.floor((hi1 - lo1) / h) + 1.0)
+           * (math.floor((hi2 - lo2) / h) + 1.0)) > max_cells:
+        h *= 1.25
+    nx = int((hi0 - lo0) / h) + 1
+    ny = int((hi1 - lo1) / h) + 1
+    nz = int((hi2 - lo2) / h) + 1
     n_cells = nx * ny * nz
     _cell_loop(st.pos, st.cell_of, n, lo0, lo1, lo2, 1.0 / h, nx, ny, nz)
 

@@ -24,8 +24,8 @@ DEVICES = ("cpu", "gpu", "auto")
 # The per-particle arrays a reader may fetch from the GPU (names of state.Arrays fields).
 PARTICLE_ARRAYS = ("pos", "vel", "omega", "quat", "force", "torque", "species", "wall_xi")
 # Deepest overlap allowed, as a fraction of the smaller radius (of the particle, for a wall). A
-# resolved contact stays near 1 % at the design impact speed; a quarter means the contact law
-# no longer holds the particles apart.
+# head-on impact at the design speed V_c overlaps 0.4 % of r_b with the paper's Young's modulus,
+# 7 % with the tiny preset's; a quarter means the contact law no longer holds the particles apart.
 MAX_OVERLAP_FRACTION = 0.25
 
 

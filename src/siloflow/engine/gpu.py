@@ -40,7 +40,7 @@ from numba import cuda
 from ..geometry import silo as _silo
 from ..physics import contact as _contact
 from ..physics import rotation as _rotation
-from .cpu import DONE, GAMMA_N, GAMMA_T, K_N, K_T, MU, OUTLET
+from .cpu import DONE, GAMMA_N, GAMMA_T, K_N, K_T, MU, NUMERICAL_FAULT, OUTLET
 
 contact_kinematics = cuda.jit(device=True)(_contact.contact_kinematics)
 contact_force = cuda.jit(device=True)(_contact.contact_force)
@@ -56,14 +56,15 @@ _device = cuda.jit(device=True)
 
 # Device flags (int64). Steps are numbered by the host; "never" is a step that never comes.
 # BELOW, NEED: the first step of the batch with a particle below the outlet / beyond skin/2;
-# OVERFLOW, MOST: a neighbour row did not fit, and the largest count; COUNT: a counter.
-BELOW, NEED, OVERFLOW, MOST, COUNT = range(5)
+# OVERFLOW, MOST: a neighbour row did not fit, and the largest count; COUNT: a counter;
+# FAULT: the first step with a position or velocity not finite, or a centre beyond DOMAIN_R.
+BELOW, NEED, OVERFLOW, MOST, COUNT, FAULT = range(6)
 N_FLAGS = 8
 NEVER = 2**62
 # Rows of the per-species table and entries of the scalar table.
 RADIUS, MASS, INV_MASS, INV_INERTIA = range(4)
-DT, GX, GY, GZ, SKIN, CELL, CYL_R, ORIFICE_R, OUTLET_Z, HAS_CYL, HAS_PLATE, CLAMP = range(12)
-N_SCALARS = 12
+DT, GX, GY, GZ, SKIN, CELL, CYL_R, ORIFICE_R, OUTLET_Z, HAS_CYL, HAS_PLATE, CLAMP, DOMAIN_R = range(13)
+N_SCALARS = 13
 # Grid (int64): cells along x, y, z and their number (the origin is the bounding box's low corner).
 NX, NY, NZ, N_CELLS = range(4)
 
@@ -82,8 +83,8 @@ def available() -> tuple[bool, str]:
 @_device
 def _stopped(flags, t):
     """Step t comes after the step that stopped the batch (a particle below the outlet, or a
-    rebuild due)."""
-    return t > flags[BELOW] or t > flags[NEED]
+    rebuild due), or is the step whose drift went bad (nothing more runs on that state)."""
+    return t > flags[BELOW] or t > flags[NEED] or t >= flags[FAULT]
 
 
 @_device
@@ -161,6 +162,11 @@ def _kick_drift(pos, vel, omega, quat, force, torque, pos_ref, species, props, s
         cuda.atomic.min(flags, NEED, t)
     if pos[2, i] < scalars[OUTLET_Z]:
         cuda.atomic.min(flags, BELOW, t)
+    # as on the CPU: before a cell grid is built from these positions (a NaN would hang it)
+    size = abs(pos[0, i]) + abs(pos[1, i]) + abs(pos[2, i]) + abs(vel[0, i]) + abs(vel[1, i]) + abs(vel[2, i])
+    domain = scalars[DOMAIN_R]
+    if not (size < math.inf and pos[0, i] * pos[0, i] + pos[1, i] * pos[1, i] <= domain * domain):
+        cuda.atomic.min(flags, FAULT, t)
 
 
 @_kernel
@@ -250,7 +256,8 @@ def _close(vel, omega, force, torque, species, props, scalars, n, t, final, flag
     i = cuda.grid(1)
     if i >= n:
         return
-    if t >= 0 and not (t < flags[NEED] and (flags[BELOW] == t or (final and flags[BELOW] == NEVER))):
+    if t >= 0 and not (t < flags[NEED] and t < flags[FAULT] and (flags[BELOW] == t or
+                                                               (final and flags[BELOW] == NEVER))):
         return
     _kick(i, vel, omega, force, torque, species, props, scalars)
 
@@ -264,6 +271,7 @@ def _reset(flags):
         flags[OVERFLOW] = 0
         flags[MOST] = 0
         flags[COUNT] = 0
+        flags[FAULT] = NEVER
 
 
 # --------------------------------------------------------------------------- the rebuild
@@ -309,13 +317,13 @@ def _bounds(pos, n, bounds):
 def _grid(bounds, cell_size, max_cells):
     """Cells of edge ≥ cell_size over the box (coarser when a far outlier would need too many)."""
     h = cell_size
-    while True:
-        nx = int((bounds[3] - bounds[0]) / h) + 1
-        ny = int((bounds[4] - bounds[1]) / h) + 1
-        nz = int((bounds[5] - bounds[2]) / h) + 1
-        if nx * ny * nz <= max_cells:
-            return nx, ny, nz, h
+    dx = bounds[3] - bounds[0]
+    dy = bounds[4] - bounds[1]
+    dz = bounds[5] - bounds[2]
+    # the cell counts as floats: no extent, however large, overflows an integer
+    while (math.floor(dx / h) + 1.0) * (math.floor(dy / h) + 1.0) * (math.floor(dz / h) + 1.0) > max_cells:
         h *= 1.25
+    return int(dx / h) + 1, int(dy / h) + 1, int(dz / h) + 1, h
 
 
 @_kernel
@@ -664,6 +672,7 @@ class GpuState:
             params.dt, params.gx, params.gy, params.gz, params.skin, params.cell_size, params.cylinder_radius,
             params.orifice_radius, params.outlet_z)
         scalars[[HAS_CYL, HAS_PLATE, CLAMP]] = params.has_cylinder, params.has_plate, params.clamp_normal
+        scalars[DOMAIN_R] = params.domain_radius
         self.scalars = cuda.to_device(scalars)
         self.outlet_z = float(params.outlet_z)
 
@@ -785,6 +794,8 @@ class GpuState:
                 self._forces_kernel(t, True)
             self._close_kernel(t, done + count == n_steps)
             flags = self._flags()
+            if flags[FAULT] != NEVER:  # the state is not usable: stop before any rebuild
+                return NUMERICAL_FAULT, done + int(flags[FAULT]) - first, rebuilds
             below, need = int(flags[BELOW]), int(flags[NEED])
             if need <= below and need != NEVER:  # step `need` waits for the list
                 rebuilds += self.rebuild()

@@ -135,11 +135,6 @@ class RunDirectory:
         if not self.is_run:
             raise RunDirectoryError(f"{self.path}: not a siloflow run directory ({CONFIG} is missing)")
 
-    @property
-    def finished(self) -> bool:
-        """The run ended: its summary is written."""
-        return (self.path / SUMMARY).is_file()
-
     # ------------------------------------------------------------------ reading
     def config_text(self) -> str:
         path = self.path / CONFIG
