@@ -158,10 +158,11 @@ def sample(points, count: int, seed: int = 0) -> list:
     return chosen
 
 
-def sweep(workdir: Path, count: int | None, twice: int = 0, workers: int = 1, log=print) -> dict:
+def sweep(workdir: Path, count: int | None, twice: int = 0, workers: int = 1, log=print, skip: int = 0) -> dict:
     """Kill at ``count`` sampled points (all when None) and in ``twice`` more runs kill the resume
-    too, ``workers`` trials at a time; returns {"tried", "identical", "failures", "missed" (kills
-    that did not land: the run ended first)}."""
+    too, ``workers`` trials at a time, leaving out the first ``skip`` (of a sweep cut short);
+    returns {"tried", "identical", "failures", "missed" (kills that did not land: the run ended
+    first)}. A trial that fails to run (a resume that errs, a timeout) counts as a failure."""
     expected, points = reference(workdir)
     chosen = points if count is None else sample(points, count)
     log(f"{len(points)} write points in the reference run; trying {len(chosen)}"
@@ -170,10 +171,15 @@ def sweep(workdir: Path, count: int | None, twice: int = 0, workers: int = 1, lo
     rng = random.Random(1)
     plans += [[(a[0], a[1]), (b[0], b[1])] for a, b in (rng.sample(points, 2) for _ in range(twice))]
 
+    plans = plans[skip:]
+
     def trial(k):
-        name = f"kill-{k:04d}"
-        landed, directory = killed_and_resumed(workdir, name, plans[k])
-        got = outputs(Path(directory))
+        name = f"kill-{skip + k:04d}"
+        try:
+            landed, directory = killed_and_resumed(workdir, name, plans[k])
+            got = outputs(Path(directory))
+        except (RuntimeError, OSError, subprocess.TimeoutExpired, ValueError) as error:
+            return {"kills": plans[k], "differ": [f"({type(error).__name__}: {str(error)[:200]})"], "landed": True}
         shutil.rmtree(directory)
         differ = sorted(key for key in expected.keys() | got.keys() if expected.get(key) != got.get(key))
         return {"kills": plans[k], "differ": differ, "landed": landed}
@@ -184,7 +190,7 @@ def sweep(workdir: Path, count: int | None, twice: int = 0, workers: int = 1, lo
             missed += not result["landed"]
             if result["differ"]:
                 failures.append(result)
-                log(f"  kill-{k:04d} {result['kills']}: DIFFERS in {', '.join(result['differ'][:5])}")
+                log(f"  kill-{skip + k:04d} {result['kills']}: DIFFERS in {', '.join(result['differ'][:5])}")
             if (k + 1) % 50 == 0:
                 log(f"  {k + 1} of {len(plans)} tried, {len(failures)} differ")
     return {"tried": len(plans), "identical": len(plans) - len(failures), "failures": failures, "missed": missed}
@@ -195,6 +201,7 @@ def main() -> int:
     parser.add_argument("--sample", type=int, help="try this many points (default: every one)")
     parser.add_argument("--twice", type=int, default=0, help="also this many runs killed again during the resume")
     parser.add_argument("--workers", type=int, default=1, help="trials at a time (default 1)")
+    parser.add_argument("--skip", type=int, default=0, help="leave out the first SKIP trials (continue a sweep)")
     parser.add_argument("--keep", type=Path, help="work here and keep it (default: a temporary directory)")
     args = parser.parse_args()
     if shutil.which("strace") is None:
@@ -203,7 +210,7 @@ def main() -> int:
     workdir = args.keep or Path(tempfile.mkdtemp(prefix="siloflow-kill-"))
     workdir.mkdir(parents=True, exist_ok=True)
     try:
-        result = sweep(workdir, args.sample, args.twice, args.workers)
+        result = sweep(workdir, args.sample, args.twice, args.workers, skip=args.skip)
     finally:
         if args.keep is None:
             shutil.rmtree(workdir, ignore_errors=True)

@@ -1,3 +1,6 @@
+import hashlib
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -39,3 +42,10 @@ def gas_in_cylinder(n, cylinder_radius, radii_table, rng, spacing_factor=1.3, z0
     grid = np.array([(x, y, z0 + k * spacing) for k in range(layers) for x, y in xy])[:n]
     pos = grid + rng.uniform(-jitter, jitter, grid.shape) * 0.999
     return pos, rng.choice(np.asarray(radii_table), n)
+
+
+def file_tree(root: Path) -> dict:
+    """Every path under ``root`` (but a run's lock file) with the SHA-256 of each file's bytes: two
+    trees are equal when nothing was created, changed or removed."""
+    return {str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest() if p.is_file() else "dir"
+            for p in sorted(root.rglob("*")) if p.name != ".lock"}

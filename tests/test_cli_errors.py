@@ -1,6 +1,5 @@
 """Bad input at the command line: one line naming the value or path, exit 2, nothing created or changed."""
 
-import hashlib
 import json
 import shutil
 import subprocess
@@ -9,21 +8,13 @@ from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
+from conftest import file_tree
 
 sys.path.insert(0, str(Path(__file__).parents[1] / "benchmarks"))
 import kill_points  # noqa: E402
 
 from siloflow.cli import main  # noqa: E402
 from siloflow.experiments import SiloRun, config_from_dict  # noqa: E402
-
-
-def tree(*roots: Path) -> dict:
-    """Every path under ``roots`` and the SHA-256 of each file's bytes."""
-    out = {}
-    for root in roots:
-        for p in sorted(root.rglob("*")):
-            out[str(p)] = hashlib.sha256(p.read_bytes()).hexdigest() if p.is_file() else "dir"
-    return out
 
 
 @pytest.fixture(scope="module")
@@ -110,12 +101,12 @@ CASES = [
 @pytest.mark.parametrize("make, names", [c[1:] for c in CASES], ids=[c[0] for c in CASES])
 def test_one_line_exit_2_nothing_changed(make, names, finished, tmp_path, capsys):
     argv = make(tmp_path, finished)
-    before = tree(tmp_path, finished)
+    before = file_tree(tmp_path), file_tree(finished)
     capsys.readouterr()
     assert main(argv) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("siloflow: error: ") and names in err[0], err
-    assert tree(tmp_path, finished) == before
+    assert (file_tree(tmp_path), file_tree(finished)) == before
 
 
 def test_read_only_file_system(finished, tmp_path, capsys):
@@ -125,13 +116,13 @@ def test_read_only_file_system(finished, tmp_path, capsys):
         shutil.copytree(finished, ro / "unfinished")
         (ro / "unfinished" / "summary.json").unlink()
         subprocess.run(["mount", "-o", "remount,ro", str(ro)], check=True)
-        before = tree(ro)
+        before = file_tree(ro)
         assert main(["run", "--resume", str(ro / "finished")]) == 0  # it is finished: nothing to write
         assert "nothing to do" in capsys.readouterr().out
         assert main(["run", "--resume", str(ro / "unfinished")]) == 2
         (line,) = capsys.readouterr().err.strip().splitlines()
         assert "unfinished" in line and "Read-only file system" in line, line
-        assert tree(ro) == before
+        assert file_tree(ro) == before
     with tmpfs(tmp_path / "ro2", "ro,size=1m") as ro:
         for argv in (["run", "--preset", "tiny", "--out", str(ro / "run")],
                      ["cg", copy, "--width", "1rb", "--out", str(ro / "fields.nc")],

@@ -3,7 +3,6 @@
 The small run is benchmarks/kill_points.py's (120 particles, a second or two per run).
 """
 
-import hashlib
 import json
 import shutil
 import subprocess
@@ -12,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import file_tree
 
 sys.path.insert(0, str(Path(__file__).parents[1] / "benchmarks"))
 import kill_points  # noqa: E402
@@ -42,12 +42,6 @@ class StopAt:
     def update(self, run, **v):
         if v["phase"] == "discharge" and v["time"] > self.t:
             raise KeyboardInterrupt
-
-
-def tree(directory: Path) -> dict:
-    """Every file under ``directory`` (but the lock file) and the SHA-256 of its bytes."""
-    return {str(p.relative_to(directory)): hashlib.sha256(p.read_bytes()).hexdigest()
-            for p in sorted(directory.rglob("*")) if p.is_file() and p.name != ".lock"}
 
 
 def same_results(a: Path, b: Path) -> None:
@@ -124,38 +118,38 @@ def test_tables_are_made_what_the_checkpoint_recorded(runs, interrupted, damage)
 def test_a_changed_config_is_refused_naming_the_key(interrupted):
     config = interrupted / "config.toml"
     config.write_text(config.read_text().replace("youngs_modulus = 12000000.0", "youngs_modulus = 13000000.0"))
-    before = tree(interrupted)
+    before = file_tree(interrupted)
     with pytest.raises(RunError, match=r"config.toml was changed since the checkpoint \(material.youngs_modulus "
                                        r"12000000.0 → 13000000.0\)"):
         SiloRun.resume(interrupted)
-    assert tree(interrupted) == before
+    assert file_tree(interrupted) == before
 
 
 def test_resuming_a_finished_run_changes_nothing(runs, tmp_path):
     directory = tmp_path / "finished"
     shutil.copytree(runs[0], directory)
     shutil.rmtree(directory / "checkpoints")  # even with its checkpoints gone
-    before = tree(directory)
+    before = file_tree(directory)
     with pytest.raises(RunFinished, match="the run is finished"):
         SiloRun.resume(directory)
     done = subprocess.run([sys.executable, "-m", "siloflow.cli", "run", "--resume", str(directory)],
                           capture_output=True, text=True)
     assert done.returncode == 0 and "nothing to do" in done.stdout
-    assert tree(directory) == before
+    assert file_tree(directory) == before
 
 
 def test_no_checkpoint_left_is_refused_until_a_restart_is_asked_for(runs, interrupted):
     for path in (interrupted / "checkpoints").glob("checkpoint-*.npz"):
         path.write_bytes(path.read_bytes()[:500])
-    before = tree(interrupted)
+    before = file_tree(interrupted)
     for _ in range(2):  # refused, and refused again: nothing was renamed or deleted
         with pytest.raises(RunError, match="no checkpoint to resume from .*pass --restart"):
             SiloRun.resume(interrupted)
-        assert tree(interrupted) == before
+        assert file_tree(interrupted) == before
     SiloRun.resume(interrupted, threads=1, restart=True).run()
     same_results(runs[0], interrupted)
     (aside,) = interrupted.glob("previous-*")  # the old files, damaged checkpoints included, moved here
-    assert {p: h for p, h in tree(aside).items()} == {p: h for p, h in before.items()}
+    assert file_tree(aside) == before
 
 
 def test_one_process_at_a_time(interrupted, tmp_path):
@@ -163,7 +157,7 @@ def test_one_process_at_a_time(interrupted, tmp_path):
     holder = RunDirectory(interrupted).lock
     holder.acquire()
     try:
-        before = tree(interrupted)
+        before = file_tree(interrupted)
         with pytest.raises(RunError, match="is in use by siloflow process"):
             SiloRun.resume(interrupted)
         config = tmp_path / "small.toml"
@@ -172,7 +166,7 @@ def test_one_process_at_a_time(interrupted, tmp_path):
             done = subprocess.run([sys.executable, "-m", "siloflow.cli", "run", *args], capture_output=True, text=True)
             assert done.returncode == 2 and "is in use by siloflow process" in done.stderr, done.stderr
             assert len(done.stderr.strip().splitlines()) == 1
-        assert tree(interrupted) == before
+        assert file_tree(interrupted) == before
     finally:
         holder.release()
     SiloRun.resume(interrupted, threads=1).close()  # free again
@@ -192,6 +186,7 @@ def test_the_opening_is_recorded_in_each_discharge_snapshot(runs, tmp_path):
     assert open_run(directory, t_min=0.0).times == times and times[0] == pytest.approx(0.02, abs=1e-4)
 
 
+@pytest.mark.filterwarnings("ignore:time step")
 def test_a_blow_up_stops_the_run_with_one_line_and_the_checkpoints_stay_good(tmp_path):
     """Δt = t_c (numerics.force_dt): the contacts cannot hold the particles apart."""
     t_c = small().resolved()["collision_time"]
@@ -238,10 +233,10 @@ def test_a_run_written_before_resumes(runs, interrupted):
         state, record = read_checkpoint(path)
         path.unlink()
         write_checkpoint(path.parent, state, {k: v for k, v in record.items() if k not in ("config", "tables")}, keep=9)
-    legacy = tree(interrupted)["snapshots.h5"]
+    legacy = file_tree(interrupted)["snapshots.h5"]
     SiloRun.resume(interrupted, threads=1).run()
     same_results(runs[0], interrupted)
-    assert tree(interrupted)["snapshots.h5"] == legacy
+    assert file_tree(interrupted)["snapshots.h5"] == legacy
 
 
 def test_the_cell_grid_takes_any_finite_extent(tmp_path):
