@@ -37,10 +37,13 @@ def tmpfs(path: Path, options: str):
         subprocess.run(["umount", str(path)], check=True)
 
 
-def config_file(tmp: Path, text: str) -> str:
-    path = tmp / "bad.toml"
-    path.write_text('preset = "tiny"\n' + text)
-    return str(path)
+def bad_config(text: str):
+    """The case's argv maker: ``run`` with a tiny-preset config file ending in ``text``."""
+    def make(tmp: Path, run: Path) -> list[str]:
+        path = tmp / "bad.toml"
+        path.write_text('preset = "tiny"\n' + text)
+        return ["run", str(path), "--out", str(tmp / "out")]
+    return make
 
 
 def run_copy(finished: Path, tmp: Path, damage=None) -> str:
@@ -66,18 +69,14 @@ CASES = [
     ("config is a directory", lambda t, r: ["run", str(t), "--out", str(t / "out")], "is a directory"),
     ("binary config", lambda t, r: (t / "bin.toml").write_bytes(b"\x00\xff\xfe\x81 = 1") and
      ["run", str(t / "bin.toml"), "--out", str(t / "out")], "bin.toml' is not UTF-8 text"),
-    ("1e9 particles", lambda t, r: ["run", config_file(t, "[particles]\ncount = 1000000000\n"), "--out",
-                                    str(t / "out")], "particles.count = 1000000000 with 7 species needs about"),
-    ("1e20 particles", lambda t, r: ["run", config_file(t, "[particles]\ncount = 100000000000000000000\n"), "--out",
-                                     str(t / "out")], "particles.count = 100000000000000000000"),
-    ("100,000 species", lambda t, r: ["run", config_file(t, "[particles]\nspecies_count = 100000\n"), "--out",
-                                      str(t / "out")], "with 100000 species needs about"),
-    ("k_n = 1e300", lambda t, r: ["run", config_file(t, "[material]\nnormal_stiffness = 1e300\n"), "--out",
-                                  str(t / "out")], "normal_stiffness = 1e+300"),
-    ("density = 1e-300", lambda t, r: ["run", config_file(t, "[particles]\ndensity = 1e-300\n"), "--out",
-                                       str(t / "out")], "particles.density = 1e-300"),
-    ("dt = inf", lambda t, r: ["run", config_file(t, "[numerics]\ndt = inf\nforce_dt = true\n"), "--out",
-                               str(t / "out")], "numerics.dt = inf"),
+    ("1e9 particles", bad_config("[particles]\ncount = 1000000000\n"),
+     "particles.count = 1000000000 with 7 species needs about"),
+    ("1e20 particles", bad_config("[particles]\ncount = 100000000000000000000\n"),
+     "particles.count = 100000000000000000000"),
+    ("100,000 species", bad_config("[particles]\nspecies_count = 100000\n"), "with 100000 species needs about"),
+    ("k_n = 1e300", bad_config("[material]\nnormal_stiffness = 1e300\n"), "normal_stiffness = 1e+300"),
+    ("density = 1e-300", bad_config("[particles]\ndensity = 1e-300\n"), "particles.density = 1e-300"),
+    ("dt = inf", bad_config("[numerics]\ndt = inf\nforce_dt = true\n"), "numerics.dt = inf"),
     ("--threads 999", lambda t, r: ["run", "--preset", "tiny", "--out", str(t / "out"), "--threads", "999"],
      "--threads 999"),
     ("--workers 0", lambda t, r: ["reproduce", "--out", str(t / "sweep"), "--workers", "0"], "--workers 0"),

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import re
 import tomllib
 from dataclasses import dataclass, replace
@@ -22,7 +21,7 @@ import xarray as xr
 
 from importlib.metadata import version
 from ..io.liggghts import list_liggghts_frames, read_liggghts
-from ..io.durable import replace_durably, require_space
+from ..io.durable import durable_file, require_space
 from ..io.rundir import RunDirectory
 from ..io.snapshots import SnapshotSeries
 from .fields import Accumulator, Frame, frame_from_snapshot
@@ -184,11 +183,6 @@ def write_fields(dataset: xr.Dataset, path: str | Path, force: bool = False) -> 
     if not path.parent.is_dir():
         raise ValueError(f"{path.parent} is not a directory")
     require_space(path.parent, dataset.nbytes)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    try:
+    with durable_file(path) as tmp:
         dataset.to_netcdf(tmp, engine="h5netcdf")
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    replace_durably(tmp, path)
     return path

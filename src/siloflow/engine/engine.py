@@ -486,8 +486,7 @@ class Engine:
                     f"(R_c = {self.walls.cylinder_radius:.4g} m)" + (f": {too_long}" if running else ""))
         c = self.contacts()
         radius = self.species_table.radii
-        species = np.empty(self._arrays.slot_of.shape[0], np.int64)
-        species[a.ids[:n]] = a.species[:n]
+        species = self._species_of_id
         pair = c.pair_overlap / np.minimum(radius[species[c.pairs[:, 0]]], radius[species[c.pairs[:, 1]]])
         wall = c.wall_overlap / radius[species[c.wall_pairs[:, 0]]]
         for ratio, ids, kind in ((pair, c.pairs, "pair"), (wall, c.wall_pairs, "wall")):

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from ..engine import EngineState
-from ..io.durable import replace_durably
+from ..io.durable import durable_file
 
 FORMAT = "siloflow.checkpoint"
 VERSION = 1
@@ -52,14 +52,8 @@ def write_checkpoint(directory: str | Path, state: EngineState, run: dict, keep:
     engine = {name: getattr(state, name) for name in EngineState.SCALARS}
     meta = json.dumps({"format": FORMAT, "version": VERSION, "engine": engine, "run": run})
     path = directory / f"checkpoint-{state.steps:012d}.npz"
-    tmp = path.with_name(path.name + ".tmp")
-    try:
-        with open(tmp, "wb") as f:
-            np.savez(f, meta=np.array(meta), sha256=np.array(_digest(meta, arrays)), **arrays)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    replace_durably(tmp, path)
+    with durable_file(path) as tmp, open(tmp, "wb") as f:  # a file object: savez would add ".npz" to a name
+        np.savez(f, meta=np.array(meta), sha256=np.array(_digest(meta, arrays)), **arrays)
     for old in sorted(directory.glob(PATTERN))[:-keep]:
         old.unlink()
     return path

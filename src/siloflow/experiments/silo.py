@@ -101,7 +101,7 @@ class SiloRun:
         self.checkpoint_rows = max(1, round(config.output.checkpoint_interval / interval))
         self.snapshot_rows = round(config.output.snapshot_interval / interval) if config.output.snapshot_interval else 0
         self.reporter = reporter or _Silent()
-        self.tables = {name: text for name, text in (tables or HEADERS).items()}  # the authoritative copy
+        self.tables = dict(tables or HEADERS)  # the authoritative copy of the tables
         self._snapshots = SnapshotWriter(directory.file("snapshots"), {
             "config": config.to_toml(), "resolved": json.dumps(config.resolved())})
         self._thread_steps_before = dict(state.get("thread_steps", {}))
@@ -281,7 +281,8 @@ class SiloRun:
             if on_disk == text:
                 continue
             if on_disk is not None and on_disk.startswith(text):
-                lines.append(f"{name}: {on_disk.count(chr(10)) - text.count(chr(10))} row(s) after the checkpoint cut")
+                extra = on_disk.count("\n") - text.count("\n")
+                lines.append(f"{name}: {extra} row(s) after the checkpoint cut")
             elif on_disk is None or text.startswith(on_disk):
                 lines.append(f"{name}: {'missing' if on_disk is None else 'cut short'}; restored from the checkpoint")
             else:
@@ -666,20 +667,20 @@ def _engine(engine_state, config: Config, threads, device: str) -> Engine:
 
 def _check_config(where: str, config: Config, record: dict, files: RunDirectory) -> None:
     """Refuse a config.toml that is not the one the checkpoint was made with (naming the keys)."""
-    if "config" in record:
-        changed = _differences(record["config"], _comparable(config))
-    else:  # a checkpoint written before configs were recorded: the derived values must agree
+    advice = "put it back, or start a new run with the new config"
+    if "config" not in record:  # a checkpoint written before configs were recorded: the derived values must agree
         try:
             resolved = files.resolved()
         except RunDirectoryError:
             resolved = None
-        changed = [] if resolved is None or resolved == json.loads(json.dumps(config.resolved())) else \
-            [("(derived values in resolved.json)", "", "")]
+        if resolved is not None and resolved != json.loads(json.dumps(config.resolved())):
+            raise RunError(f"{where}: config.toml does not give the run's resolved.json; {advice}")
+        return
+    changed = _differences(record["config"], _comparable(config))
     if changed:
-        keys = ", ".join(f"{key} {was!r} → {now!r}" if key[0] != "(" else key for key, was, now in changed[:4])
+        keys = ", ".join(f"{key} {was!r} → {now!r}" for key, was, now in changed[:4])
         more = f" and {len(changed) - 4} more" if len(changed) > 4 else ""
-        raise RunError(f"{where}: config.toml was changed since the checkpoint ({keys}{more}); put it back, or start "
-                       "a new run with the new config")
+        raise RunError(f"{where}: config.toml was changed since the checkpoint ({keys}{more}); {advice}")
 
 
 def _checked_tables(where: str, files: RunDirectory, record: dict) -> dict:

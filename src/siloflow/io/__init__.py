@@ -5,5 +5,6 @@ from .rundir import RunDirectory, RunDirectoryError
 from .snapshots import Snapshot, SnapshotSeries, SnapshotWriter, list_snapshots, nearest_snapshot, read_snapshot
 from .vtu import snapshot_to_vtu
 
-__all__ = ["RunDirectory", "RunDirectoryError", "Snapshot", "SnapshotSeries", "SnapshotWriter", "read_snapshot", "list_snapshots", "nearest_snapshot", "snapshot_to_vtu",
+__all__ = ["RunDirectory", "RunDirectoryError", "Snapshot", "SnapshotSeries", "SnapshotWriter", "read_snapshot",
+           "list_snapshots", "nearest_snapshot", "snapshot_to_vtu",
            "read_liggghts", "list_liggghts_frames", "is_liggghts_dump"]

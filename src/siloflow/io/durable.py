@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import errno
 import os
+from contextlib import contextmanager
 from pathlib import Path
 
 
@@ -49,12 +50,20 @@ def replace_durably(tmp: Path, path: Path) -> None:
     fsync_directory(path.parent)
 
 
-def write_atomic(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path``: a kill at any instant leaves the old file or the new one."""
+@contextmanager
+def durable_file(path: Path):
+    """A temporary path beside ``path`` for the block to write; when the block ends it is fsynced
+    and renamed to ``path`` (durably), when the block fails it is removed and ``path`` is as it was."""
     tmp = path.with_name(f".{path.name}.tmp")
     try:
-        tmp.write_bytes(data)
+        yield tmp
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
     replace_durably(tmp, path)
+
+
+def write_atomic(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path``: a kill at any instant leaves the old file or the new one."""
+    with durable_file(path) as tmp:
+        tmp.write_bytes(data)

@@ -14,7 +14,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from .durable import fsync_directory, replace_durably, require_space
+from .durable import durable_file, fsync_directory, require_space
 
 FORMAT = "siloflow.snapshots"
 VERSION = 2  # 1: every snapshot in one file (still read)
@@ -133,23 +133,16 @@ class SnapshotWriter:
         ``wall_contacts`` map CONTACT_FIELDS names to arrays; ``attributes`` (e.g. the time of
         the opening) go on the snapshot. ``index`` defaults to the next one. Returns the index."""
         index = self.count if index is None else int(index)
-        path = self.directory / f"{index:06d}.h5"
-        tmp = self.directory / f".{index:06d}.h5.tmp"
         self.directory.mkdir(exist_ok=True)
         arrays = [*particles.values(), *(a for t in (contacts, wall_contacts) if t for a in t.values())]
         require_space(self.directory, sum(np.asarray(a).nbytes for a in arrays) + 65536)
-        try:
-            with h5py.File(tmp, "w") as f:
-                f.attrs["format"] = FORMAT
-                f.attrs["version"] = VERSION
-                for key, value in self.attributes.items():
-                    f.attrs[key] = value
-                _write_group(f.create_group("snapshots").create_group(f"{index:06d}"), time, step, phase, particles,
-                             contacts, wall_contacts, attributes)
-        except BaseException:
-            tmp.unlink(missing_ok=True)
-            raise
-        replace_durably(tmp, path)
+        with durable_file(self.directory / f"{index:06d}.h5") as tmp, h5py.File(tmp, "w") as f:
+            f.attrs["format"] = FORMAT
+            f.attrs["version"] = VERSION
+            for key, value in self.attributes.items():
+                f.attrs[key] = value
+            _write_group(f.create_group("snapshots").create_group(f"{index:06d}"), time, step, phase, particles,
+                         contacts, wall_contacts, attributes)
         return index
 
     def keep_first(self, count: int) -> None:
@@ -206,26 +199,26 @@ class SnapshotSeries:
         return [self.path]
 
     def _groups(self):
-        """(index, file, group name) of every readable snapshot, by index."""
-        out, self.damaged = [], []
-        for file in self._files():
-            try:
-                check_file(file)
-                with h5py.File(file, "r") as f:
-                    out += [(int(name), file, name) for name in f["snapshots"]]
-            except ValueError as error:
-                if not self.path.is_dir():
-                    raise
-                self.damaged.append(str(error))
-        return sorted(out)
+        """(index, file, group name) of every snapshot, by index. In a series directory the file
+        name gives them (nothing is opened); a single file is checked and listed."""
+        self.damaged = []
+        if self.path.is_dir():
+            return [(k, self.path / f"{k:06d}.h5", f"{k:06d}") for k in _indices(self.path)]
+        check_file(self.path)
+        with h5py.File(self.path, "r") as f:
+            return sorted((int(name), self.path, name) for name in f["snapshots"])
 
     def attributes(self) -> dict:
         """The root attributes (config, resolved) of the first readable file."""
-        groups = self._groups()
-        if not groups:
-            raise ValueError(f"{self.path}: the series holds no snapshot")
-        with h5py.File(groups[0][1], "r") as f:
-            return {k: (v.decode() if isinstance(v, bytes) else v) for k, v in f.attrs.items()}
+        for _, file, _ in self._groups():
+            try:
+                check_file(file)
+            except ValueError as error:
+                self.damaged.append(str(error))
+                continue
+            with h5py.File(file, "r") as f:
+                return {k: (v.decode() if isinstance(v, bytes) else v) for k, v in f.attrs.items()}
+        raise ValueError(f"{self.path}: the series holds no readable snapshot")
 
     def list(self) -> list[dict]:
         """index, time, step, phase, particle count and (when recorded) the time of the opening
@@ -305,5 +298,6 @@ def nearest_snapshot(path: str | Path, time: float) -> int:
     return SnapshotSeries(path).nearest(time)
 
 
-__all__ = ["SnapshotWriter", "SnapshotSeries", "Snapshot", "Contacts", "read_snapshot", "list_snapshots", "nearest_snapshot",
+__all__ = ["SnapshotWriter", "SnapshotSeries", "Snapshot", "Contacts", "read_snapshot", "list_snapshots",
+           "nearest_snapshot",
            "check_file", "PARTICLE_FIELDS", "CONTACT_FIELDS"]

@@ -7,20 +7,14 @@ from pathlib import Path
 import meshio
 import numpy as np
 
-from .durable import replace_durably
+from .durable import durable_file
 from .snapshots import Snapshot
 
 
 def _write(mesh: meshio.Mesh, path) -> None:
     """Write through a temporary file: a full disk or a kill never leaves half a file at ``path``."""
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp")
-    try:
+    with durable_file(Path(path)) as tmp:
         mesh.write(str(tmp), file_format="vtu")
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    replace_durably(tmp, path)
 
 
 def snapshot_to_vtu(snapshot: Snapshot, path: str | Path, contacts_path: str | Path | None = None) -> list[Path]:
