@@ -1,10 +1,41 @@
 import hashlib
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 import siloflow as sf
+
+# Where the `device` fixture's "gpu" cases run: in this process when it has a GPU (real, or numba's
+# CUDA simulator switched on before numba.cuda was imported), else each in a child pytest under
+# the simulator, so that this process keeps the real numba.cuda for the tests that need it.
+GPU_HERE = os.environ.get("NUMBA_ENABLE_CUDASIM") == "1" or Path("/dev/nvidiactl").exists()
+
+
+@pytest.fixture(params=["cpu", "gpu"])
+def device(request):
+    """The backend a test runs on: "cpu", and "gpu" (hardware, or numba's CUDA simulator: keep
+    those cases small)."""
+    return request.param
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_pyfunc_call(pyfuncitem):
+    """A "gpu" case of the `device` fixture where this process has no GPU: run that one test in
+    a child pytest under the CUDA simulator, and pass or fail with it."""
+    callspec = getattr(pyfuncitem, "callspec", None)
+    if GPU_HERE or callspec is None or callspec.params.get("device") != "gpu":
+        return None
+    env = dict(os.environ, NUMBA_ENABLE_CUDASIM="1")
+    result = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-W", "ignore",
+                             pyfuncitem.nodeid], cwd=pyfuncitem.config.rootpath, env=env, capture_output=True,
+                            text=True, timeout=900)
+    if result.returncode != 0:
+        pytest.fail(f"in the CUDA simulator:\n{result.stdout[-4000:]}{result.stderr[-2000:]}", pytrace=False)
+    return True
 
 
 def dense_random_packing(n, box, radii_table, rng, fraction=0.75):

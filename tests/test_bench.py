@@ -2,6 +2,7 @@
 
 import json
 import math
+import re
 import shutil
 
 import numpy as np
@@ -218,3 +219,32 @@ def test_cli_bench_json_and_errors(cache, capsys, monkeypatch):
     assert cli.main(["bench", "--sizes", str(N), "--steps", "30", "--peer", "liggghts"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert "LIGGGHTS failed in" in err[-1] and "exit status 1" in err[-1]
+
+
+def test_hopper_mesh_is_the_cone_and_cylinder_facing_inward():
+    problem = bench.hopper_problem()
+    silo, top = problem.walls, 1.0
+    facets = re.findall(r"facet normal (\S+) (\S+) (\S+)\nouter loop\nvertex (.*)\nvertex (.*)\nvertex (.*)\n",
+                        peer.hopper_stl(silo, top, segments=720))
+    area, inward = 0.0, 0
+    for *normal, a, b, c in facets:
+        a, b, c = (np.array(v.split(), dtype=float) for v in (a, b, c))
+        area += 0.5 * np.linalg.norm(np.cross(b - a, c - a))
+        centre = (a + b + c) / 3
+        inward += np.dot(np.array(normal, dtype=float), [-centre[0], -centre[1], 0.0]) > 0
+    slant = math.hypot(silo.cylinder_radius - silo.orifice_radius, silo.hopper_height)
+    cone = math.pi * (silo.cylinder_radius + silo.orifice_radius) * slant
+    cylinder = 2 * math.pi * silo.cylinder_radius * (top - silo.hopper_height)
+    assert area == pytest.approx(cone + cylinder, rel=1e-4) and inward == len(facets) == 4 * 720
+    script = peer.hertz_input_script(problem.material, silo, problem.dt, problem.skin, 200, 8)
+    assert "model hertz tangential history" in script and "youngsModulus peratomtype " + "120000000 " * 7 in script
+
+
+@pytest.mark.skipif(shutil.which("liggghts") is None or shutil.which("mpirun") is None,
+                    reason="LIGGGHTS is not installed (Debian package liggghts)")
+def test_liggghts_hertz_mindlin_hopper_runs_the_same_motion(bed, cache, tmp_path):
+    """Hertz–Mindlin in the hopper from the same discharging bed: LIGGGHTS's `hertz` with the cone
+    as a mesh, siloflow with its analytic cone (benchmarks/liggghts_hopper.py at N = 20,000)."""
+    result = peer.compare_hopper(N, 200, tmp_path, cache)
+    assert result["kinetic_liggghts"] == pytest.approx(result["kinetic_siloflow"], rel=0.03)
+    assert result["left_siloflow"] == result["left_liggghts"] and len(result["left_siloflow"]) > 0

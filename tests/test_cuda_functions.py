@@ -14,10 +14,12 @@ from siloflow.physics import contact, rotation
 f64 = types.float64
 SIGNATURES = {
     contact.contact_kinematics: types.UniTuple(f64, 6)(*[f64] * 18),
-    contact.contact_force: types.UniTuple(f64, 9)(*[f64] * 16, types.boolean),
+    contact.contact_force: types.UniTuple(f64, 9)(*[f64] * 16, types.boolean, types.boolean),
     rotation.advance_quaternion: types.UniTuple(f64, 4)(*[f64] * 8),
-    silo.plate_contact: types.UniTuple(f64, 4)(*[f64] * 5),
-    silo.cylinder_contact: types.UniTuple(f64, 4)(*[f64] * 5),
+    silo.plate_contact: types.UniTuple(f64, 4)(*[f64] * 6),
+    silo.cylinder_contact: types.UniTuple(f64, 4)(*[f64] * 6),
+    silo.cone_contact: types.UniTuple(f64, 4)(*[f64] * 7, types.boolean),
+    contact.law_at: types.UniTuple(f64, 5)(types.int64, types.float64[::1], f64),
 }
 
 

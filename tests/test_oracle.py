@@ -9,14 +9,40 @@ from scipy.spatial.distance import cdist
 import siloflow as sf
 
 
-def silo_engine(rng, n=300, orifice_open=True, clamp_normal=False, species=None, **kw):
+def packing_in_hopper(n, walls, radii_table, rng):
+    """Dense random spheres (as dense_random_packing) inside a hopper silo: the cone from the
+    orifice up to the cylinder, and the cylinder above; centres inside, many overlapping a wall."""
+    spacing = 0.75 * 2 * max(radii_table)
+    reach = int(np.ceil(walls.cylinder_radius / spacing))
+    axis = spacing * np.arange(-reach, reach + 1)
+    z = -0.4 * spacing + spacing * np.arange(int(np.ceil(4 * n / len(axis) ** 2)) + 4)
+    grid = np.stack(np.meshgrid(axis, axis, z, indexing="ij"), -1).reshape(-1, 3)
+    grid = grid + spacing * rng.uniform(-0.15, 0.15, grid.shape)
+    height = (walls.cylinder_radius - walls.orifice_radius) / np.tan(np.radians(walls.hopper_half_angle))
+    wall_radius = walls.orifice_radius + (walls.cylinder_radius - walls.orifice_radius) * np.clip(grid[:, 2] / height,
+                                                                                                   0, 1)
+    pos = grid[np.hypot(grid[:, 0], grid[:, 1]) < wall_radius][:n]
+    assert len(pos) == n
+    return pos, rng.choice(np.asarray(radii_table), n)
+
+
+# (hopper half-angle, orifice open) and the walls a dense packing then touches
+GEOMETRIES = {"flat": (0.0, True, {0, 1}), "hopper open": (30.0, True, {0, 2}),
+              "hopper closed": (30.0, False, {0, 1, 2})}
+
+
+def silo_engine(rng, n=300, orifice_open=True, clamp_normal=False, species=None, model="linear", hopper=0.0, **kw):
     species = species or sf.SpeciesTable.paper()
     r_b = species.radius[0]
-    pos, radii = dense_random_packing(n, np.array([-3.2, -3.2, -0.6]) * r_b, species.radius, rng)
-    walls = sf.Silo(cylinder_radius=4.0 * r_b, orifice_radius=1.5 * r_b, orifice_open=orifice_open)
+    walls = sf.Silo(cylinder_radius=4.0 * r_b, orifice_radius=1.5 * r_b, orifice_open=orifice_open,
+                    hopper_half_angle=hopper)
+    if hopper:
+        pos, radii = packing_in_hopper(n, walls, species.radius, rng)
+    else:
+        pos, radii = dense_random_packing(n, np.array([-3.2, -3.2, -0.6]) * r_b, species.radius, rng)
     vel = rng.normal(0, 0.2, (n, 3))
     omega = rng.normal(0, 20.0, (n, 3))
-    material = sf.Material(youngs_modulus=1.2e8, clamp_normal=clamp_normal)
+    material = sf.Material(youngs_modulus=1.2e8, clamp_normal=clamp_normal, contact_model=model)
     return sf.Engine(pos, radii=radii, species_table=species, material=material, walls=walls, velocities=vel,
                      angular_velocities=omega, health_checks=False, **kw)  # a cube of deep overlaps, cut by the walls
 
@@ -31,7 +57,7 @@ def engine_rows(c):
                    c.wall_spring))
 
 
-def assert_same_contacts(engine_contacts, reference_rows, scale_force, scale_length, rtol):
+def assert_same_contacts(engine_contacts, reference_rows, scale_force, scale_length, rtol, springs=True):
     got = engine_contacts
     want = by_key(reference_rows)
     assert set(got) == set(want)
@@ -40,12 +66,13 @@ def assert_same_contacts(engine_contacts, reference_rows, scale_force, scale_len
         np.testing.assert_allclose(gf, f, rtol=0, atol=rtol * scale_force)
         np.testing.assert_allclose(gc, c, rtol=0, atol=rtol * scale_length)
         np.testing.assert_allclose(go, o, rtol=0, atol=rtol * scale_length)
-        np.testing.assert_allclose(gs, s, rtol=0, atol=rtol * scale_length)
+        if springs:
+            np.testing.assert_allclose(gs, s, rtol=0, atol=rtol * scale_length)
 
 
 def test_neighbour_list_equals_all_pairs_within_cutoff(rng):
     engine = silo_engine(rng, n=400)
-    a = engine._arrays
+    a = engine._backend.arrays
     n = engine.n
     pos = a.pos[:n]
     r = engine.species_table.radii[a.species[:n]]
@@ -61,23 +88,42 @@ def test_neighbour_list_equals_all_pairs_within_cutoff(rng):
     np.testing.assert_array_equal(got, want)
 
 
-@pytest.mark.parametrize("species", [sf.SpeciesTable.paper(), sf.SpeciesTable((1 / 64, 1 / 128))],
-                         ids=["paper 16:9", "ratio 2"])
-def test_forces_equal_reference_on_dense_polydisperse_configuration(rng, species):
-    engine = silo_engine(rng, species=species)
+PAPER, RATIO_2 = sf.SpeciesTable.paper(), sf.SpeciesTable((1 / 64, 1 / 128))
+
+
+@pytest.mark.parametrize("species, geometry, model, device", [
+    *[(species, geometry, model, "cpu") for model in ("linear", "hertz_mindlin")
+      for species, geometry in ((PAPER, "flat"), (RATIO_2, "flat"), (PAPER, "hopper open"), (PAPER, "hopper closed"))],
+    (PAPER, "hopper open", "linear", "gpu"), (PAPER, "hopper closed", "hertz_mindlin", "gpu")],
+    ids=lambda v: f"{v.count} species" if isinstance(v, sf.SpeciesTable) else str(v))
+def test_forces_equal_reference_on_dense_polydisperse_configuration(rng, species, geometry, model, device):
+    hopper, orifice_open, touched = GEOMETRIES[geometry]
+    engine = silo_engine(rng, species=species, model=model, hopper=hopper, orifice_open=orifice_open, device=device)
     sys = system_of(engine)
     force, torque, _, _, pairs, walls = forces(sys, engine.positions, engine.velocities,
                                                engine.angular_velocities, {}, {}, update=False)
-    assert len(pairs) > 300 and {w[1] for w in walls} == {0, 1}
+    assert len(pairs) > 300 and {w[1] for w in walls} == touched
+    if geometry == "hopper open":  # some touch the orifice rim, the cone's edge
+        assert any(w[1] == 2 and np.hypot(*engine.positions[w[0], :2]) < engine.walls.orifice_radius for w in walls)
+    # (springs not compared: the engine reports them as stored, the reference after a capped evaluation)
+    assert_same_contacts(engine_rows(engine.contacts())[1], walls, np.abs(force).max(), species.radius[-1], 1e-10,
+                         springs=False)
     scale = np.abs(force).max()
     np.testing.assert_allclose(engine.forces, force, rtol=0, atol=1e-12 * scale)
     np.testing.assert_allclose(engine.torques, torque, rtol=0, atol=1e-12 * np.abs(torque).max())
 
 
-@pytest.mark.parametrize("clamp", [False, True])
-def test_many_steps_with_history_match_reference(rng, clamp):
+@pytest.mark.parametrize("clamp, model, geometry, device", [(False, "linear", "flat", "cpu"),
+                                                           (True, "linear", "flat", "cpu"),
+                                                           (False, "hertz_mindlin", "flat", "cpu"),
+                                                           (False, "hertz_mindlin", "hopper open", "cpu"),
+                                                           (True, "linear", "hopper closed", "cpu"),
+                                                           (False, "hertz_mindlin", "hopper open", "gpu")])
+def test_many_steps_with_history_match_reference(rng, clamp, model, geometry, device):
     species = sf.SpeciesTable.paper()
-    engine = silo_engine(rng, n=150, clamp_normal=clamp)
+    hopper, orifice_open, _ = GEOMETRIES[geometry]
+    engine = silo_engine(rng, n=150 if device == "cpu" else 100, clamp_normal=clamp, model=model, hopper=hopper,
+                         orifice_open=orifice_open, device=device)  # the CUDA simulator is slow
     sys = system_of(engine)
     ref = ReferenceDEM(sys, engine.positions, engine.velocities, engine.angular_velocities)
     for _ in range(60):

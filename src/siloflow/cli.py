@@ -160,9 +160,11 @@ def _cmd_info(args) -> int:
     config = info["config"]
     status = info.get("status", {})
     print(f"run        {info['directory']}")
+    hopper = f", hopper {config.silo.hopper_half_angle:g}°" if config.silo.hopper_half_angle else ""
     print(f"config     preset {config.preset or '-'}: N = {config.particles.count}, R_c = "
-          f"{config.silo.cylinder_radius:g} m, R = {config.silo.orifice_radius:g} m, "
-          f"Y = {config.material.youngs_modulus:g} Pa, outlet {config.protocol.outlet_mode}")
+          f"{config.silo.cylinder_radius:g} m, R = {config.silo.orifice_radius:g} m{hopper}, "
+          f"{config.material.contact_model} law, Y = {config.material.youngs_modulus:g} Pa, "
+          f"outlet {config.protocol.outlet_mode}")
     if "resolved" in info:
         print(f"time step  {info['resolved']['dt']:.4g} s (t_c = {info['resolved']['collision_time']:.4g} s)")
     if status:
@@ -412,7 +414,7 @@ class UsageError(ValueError):
 
 class _Parser(argparse.ArgumentParser):
     def error(self, message):
-        raise UsageError(f"{self.prog}: {message} (see {self.prog} --help)")
+        raise UsageError(f"{message} (see {self.prog} --help)")
 
 
 def parser() -> argparse.ArgumentParser:

@@ -8,34 +8,94 @@ from __future__ import annotations
 
 import numpy as np
 
-WALLS = ("cylinder", "plate")
+WALLS = ("cylinder", "plate", "cone")
+INF = np.inf
 
 
-def wall_contacts(x, r, cylinder_radius, orifice_radius, plate):
-    """List of (wall id, overlap, unit normal) for a particle at x with radius r."""
+def wall_segments(silo):
+    """The walls in the meridian plane (ρ, z): (wall id, start, end, start is an edge, end is an
+    edge). A contact counts where the closest point is inside a segment, or at an end that is an
+    edge (the orifice rim, convex); at any other end (a concave junction) the neighbouring face
+    takes it."""
     out = []
-    rho = np.hypot(x[0], x[1])
-    if cylinder_radius is not None and rho > 0:
-        overlap = r - (cylinder_radius - rho)
-        if overlap > 0:
-            out.append((0, overlap, -np.array([x[0], x[1], 0.0]) / rho))
-    if plate:
-        if rho >= orifice_radius:
-            closest = np.array([x[0], x[1], 0.0])
-        elif rho > 0:
-            closest = np.array([x[0], x[1], 0.0]) * orifice_radius / rho
-        else:
-            closest = None
-        if closest is not None:
-            branch = x - closest
-            dist = np.linalg.norm(branch)
-            if 0 < dist < r:
-                out.append((1, r - dist, branch / dist))
+    radius, hole = silo.cylinder_radius, silo.orifice_radius
+    if silo.hopper_half_angle > 0:
+        height = (radius - hole) / np.tan(np.radians(silo.hopper_half_angle))
+        out.append((0, (radius, height), (radius, INF), False, False))
+        out.append((2, (hole, 0.0), (radius, height), silo.orifice_open, False))
+        if not silo.orifice_open:
+            out.append((1, (0.0, 0.0), (hole, 0.0), False, False))
+        return out
+    if radius is not None:
+        out.append((0, (radius, -INF), (radius, INF), False, False))
+    if silo.plate:
+        start = hole if silo.orifice_open else 0.0
+        out.append((1, (start, 0.0), (INF, 0.0), True, False))
     return out
 
 
-def contact(n, overlap, r_i, r_j, v_i, w_i, v_j, w_j, spring, k_n, g_n, k_t, g_t, mu, spring_dt, clamp):
-    """One contact as SPEC §2 states it. Returns (force on i, tangential force, lever arm, spring)."""
+def closest_on_segment(point, start, end):
+    """(closest point, 'inside' | 'start' | 'end') of a segment in the plane (ends may be infinite)."""
+    point, start, end = (np.array(v, dtype=float) for v in (point, start, end))
+    if np.isinf(start).any() or np.isinf(end).any():  # a half-line or a line, axis-aligned
+        axis = 0 if start[0] != end[0] else 1
+        lo, hi = sorted((start[axis], end[axis]))
+        closest = point.copy()
+        closest[1 - axis] = start[1 - axis]
+        if point[axis] < lo:
+            closest[axis] = lo
+            return closest, ("start" if start[axis] == lo else "end")
+        if point[axis] > hi:
+            closest[axis] = hi
+            return closest, ("end" if end[axis] == hi else "start")
+        return closest, "inside"
+    direction = end - start
+    t = np.dot(point - start, direction) / np.dot(direction, direction)
+    if t < 0:
+        return start, "start"
+    if t > 1:
+        return end, "end"
+    return start + t * direction, "inside"
+
+
+def wall_contacts(x, r, silo):
+    """List of (wall id, overlap, unit normal) for a particle at x with radius r."""
+    out = []
+    rho = np.hypot(x[0], x[1])
+    if rho == 0:
+        raise ValueError("a centre on the axis has no azimuth")
+    radial = np.array([x[0], x[1], 0.0]) / rho
+    for wall, start, end, start_edge, end_edge in wall_segments(silo):
+        (c_rho, c_z), where = closest_on_segment((rho, x[2]), start, end)
+        if (where == "start" and not start_edge) or (where == "end" and not end_edge):
+            continue
+        if wall == 0:  # the cylinder is one-sided: a centre beyond it is pushed back in
+            if r - (c_rho - rho) > 0:
+                out.append((wall, r - (c_rho - rho), -radial))
+            continue
+        branch = x - (c_rho * radial + np.array([0.0, 0.0, c_z]))
+        dist = np.linalg.norm(branch)
+        if 0 < dist < r:
+            out.append((wall, r - dist, branch / dist))
+    return out
+
+
+def hertz_mindlin(overlap, r_eff, m_eff, youngs, poisson, restitution):
+    """(k_n, γ_n, k_t, γ_t) of Hertz–Mindlin at overlap δ, from the material (LIGGGHTS's `hertz`)."""
+    e_star = youngs / (2 * (1 - poisson**2))
+    g_star = youngs / (2 * (1 + poisson)) / (2 * (2 - poisson))
+    beta = np.log(restitution) / np.sqrt(np.log(restitution) ** 2 + np.pi**2)
+    s_n = 2 * e_star * np.sqrt(r_eff * overlap)
+    s_t = 8 * g_star * np.sqrt(r_eff * overlap)
+    k_n = 4 / 3 * e_star * np.sqrt(r_eff * overlap)
+    damping = -2 * np.sqrt(5 / 6) * beta
+    return k_n, damping * np.sqrt(s_n * m_eff), s_t, damping * np.sqrt(s_t * m_eff)
+
+
+def contact(n, overlap, r_i, r_j, v_i, w_i, v_j, w_j, spring, k_n, g_n, k_t, g_t, mu, spring_dt, clamp,
+            spring_cap=False):
+    """One contact as SPEC §2 states it (``spring_cap``: Coulomb's cap on the spring force alone, as
+    LIGGGHTS's `tangential_history`). Returns (force on i, tangential force, lever arm, spring)."""
     c_minus_xi = -(r_i - overlap / 2) * n
     c_minus_xj = (r_j - overlap / 2) * n
     v_rel = (v_i + np.cross(w_i, c_minus_xi)) - (v_j + np.cross(w_j, c_minus_xj))
@@ -49,8 +109,15 @@ def contact(n, overlap, r_i, r_j, v_i, w_i, v_j, w_j, spring, k_n, g_n, k_t, g_t
     if np.linalg.norm(spring) > 0:
         spring = spring * length / np.linalg.norm(spring)
     spring = spring + v_t * spring_dt
-    f_t = -k_t * spring - g_t * v_t
     limit = mu * np.linalg.norm(f_n)
+    if spring_cap:
+        f_t = -k_t * spring
+        if np.linalg.norm(f_t) > limit * (1 - 1e-12):  # at the cap to rounding: slipping
+            f_t = limit * f_t / np.linalg.norm(f_t)
+            return f_n + f_t, f_t, c_minus_xi, -f_t / k_t
+        f_t = f_t - g_t * v_t
+        return f_n + f_t, f_t, c_minus_xi, spring
+    f_t = -k_t * spring - g_t * v_t
     if np.linalg.norm(f_t) > limit:
         f_t = limit * f_t / np.linalg.norm(f_t)
         spring = -(f_t + g_t * v_t) / k_t if k_t > 0 else np.zeros(3)
@@ -61,8 +128,16 @@ def forces(sys, pos, vel, omega, springs, wall_springs, update=True):
     """Forces, torques, new springs and the contact list.
 
     ``sys`` holds: ids, species, radius (per species), mass (per species), tables k_n … mu (S, S)
-    and wall_k_n … wall_mu (2, S), gravity, dt, clamp, cylinder_radius, orifice_radius, plate.
+    and wall_k_n … wall_mu (walls, S) used by the linear law, gravity, dt, clamp, silo (the walls),
+    and for Hertz–Mindlin (``hertz`` true) the material: youngs, poisson, restitution.
     """
+
+    def law(prefix, row, column, overlap, r_eff, m_eff):
+        mu = sys[prefix + "mu"][row, column]
+        if sys["hertz"]:
+            return (*hertz_mindlin(overlap, r_eff, m_eff, sys["youngs"], sys["poisson"], sys["restitution"]), mu)
+        return (*(sys[prefix + k][row, column] for k in ("k_n", "gamma_n", "k_t", "gamma_t")), mu)
+
     n = len(pos)
     spring_dt = sys["dt"] if update else 0.0
     r = sys["radius"][sys["species"]]
@@ -81,9 +156,9 @@ def forces(sys, pos, vel, omega, springs, wall_springs, update=True):
             overlap = r[i] + r[j] - dist
             si, sj = sys["species"][i], sys["species"][j]
             key = (ids[i], ids[j])
-            params = [sys[k][si, sj] for k in ("k_n", "gamma_n", "k_t", "gamma_t", "mu")]
+            params = law("", si, sj, overlap, r[i] * r[j] / (r[i] + r[j]), m[i] * m[j] / (m[i] + m[j]))
             f, f_t, arm_i, s = contact(nrm, overlap, r[i], r[j], vel[i], omega[i], vel[j], omega[j],
-                                       springs.get(key, np.zeros(3)), *params, spring_dt, sys["clamp"])
+                                       springs.get(key, np.zeros(3)), *params, spring_dt, sys["clamp"], sys["hertz"])
             arm_j = (r[j] - overlap / 2) * nrm
             force[i] += f
             force[j] -= f
@@ -91,13 +166,12 @@ def forces(sys, pos, vel, omega, springs, wall_springs, update=True):
             torque[j] += np.cross(arm_j, -f_t)
             new_springs[key] = s
             pairs.append((ids[i], ids[j], f, pos[i] + arm_i, overlap, s))
-        for wall, overlap, nrm in wall_contacts(pos[i], r[i], sys["cylinder_radius"], sys["orifice_radius"],
-                                                sys["plate"]):
-            s_i = sys["species"][i]
-            params = [sys["wall_" + k][wall, s_i] for k in ("k_n", "gamma_n", "k_t", "gamma_t", "mu")]
+        for wall, overlap, nrm in wall_contacts(pos[i], r[i], sys["silo"]):
+            params = law("wall_", wall, sys["species"][i], overlap, r[i], m[i])
             key = (ids[i], wall)
             f, f_t, arm_i, s = contact(nrm, overlap, r[i], 0.0, vel[i], omega[i], np.zeros(3), np.zeros(3),
-                                       wall_springs.get(key, np.zeros(3)), *params, spring_dt, sys["clamp"])
+                                       wall_springs.get(key, np.zeros(3)), *params, spring_dt, sys["clamp"],
+                                       sys["hertz"])
             force[i] += f
             torque[i] += np.cross(arm_i, f_t)
             new_wall_springs[key] = s
@@ -136,9 +210,9 @@ def system_of(engine):
     t = engine.table
     sys = {k: getattr(t, k) for k in ("k_n", "gamma_n", "k_t", "gamma_t", "mu", "wall_k_n", "wall_gamma_n",
                                       "wall_k_t", "wall_gamma_t", "wall_mu")}
-    p = engine._params
+    p, material = engine._params, engine.material
     sys.update(ids=engine.ids, species=engine.species, radius=engine.species_table.radii,
                mass=engine.species_table.mass, gravity=(p.gx, p.gy, p.gz), dt=engine.dt, clamp=p.clamp_normal,
-               cylinder_radius=p.cylinder_radius if p.has_cylinder else None, orifice_radius=p.orifice_radius,
-               plate=p.has_plate)
+               silo=engine.walls, hertz=material.contact_model == "hertz_mindlin", youngs=material.youngs_modulus,
+               poisson=material.poisson_ratio, restitution=material.restitution)
     return sys

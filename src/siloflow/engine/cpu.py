@@ -31,48 +31,20 @@ import numba
 import numpy as np
 from numba import prange
 
-from ..geometry import silo as _silo
-from ..physics import contact as _contact
-from ..physics import rotation as _rotation
+from ..geometry.silo import compile_walls
+from ..physics.contact import compile_contact
+from ..physics.rotation import advance_quaternion as _advance_quaternion
+from .backend import DONE, NEIGHBOUR_OVERFLOW, NUMERICAL_FAULT, OUTLET
+from .state import Arrays, Params, grow_neighbours, memory_bytes
 
 # error_model="numpy": no zero-division checks (branches) in the hot loops; a division by zero
 # cannot happen where the kernels divide (d > 0 for touching pairs).
 _jit = numba.njit(cache=True, error_model="numpy")
 _inline = numba.njit(cache=True, error_model="numpy", inline="always")
 _parallel = numba.njit(cache=True, error_model="numpy", parallel=True)
-contact_kinematics = _jit(_contact.contact_kinematics)
-contact_force = _jit(_contact.contact_force)
-advance_quaternion = _jit(_rotation.advance_quaternion)
-cylinder_contact = _jit(_silo.cylinder_contact)
-plate_contact = _jit(_silo.plate_contact)
-
-# Status codes of :func:`advance`.
-DONE = 0
-OUTLET = 1              # step completed, some particles are below the outlet
-NEIGHBOUR_OVERFLOW = 2  # stopped after the drift: grow the neighbour list, rebuild, finish the step
-NUMERICAL_FAULT = 3     # stopped after the drift: a position or velocity is not finite, or far outside
-
-# Columns of the law tables (Params.pair_law (S, S, 5) and Params.wall_law (2, S, 5)).
-K_N, GAMMA_N, K_T, GAMMA_T, MU = range(5)
-
-
-@_inline
-def _pair(dx, dy, dz, d2, ri, rj, law, vi0, vi1, vi2, wi0, wi1, wi2, vj0, vj1, vj2, wj0, wj1, wj2,
-          xi0, xi1, xi2, spring_dt, clamp):
-    """Contact of i with j given x_i − x_j = (dx, dy, dz), d2 = |x_i − x_j|² < (r_i + r_j)² and the
-    pair's row of the law table. Returns the overlap, the normal, the arm of i and the
-    contact_force tuple."""
-    d = math.sqrt(d2)
-    inv_d = 1.0 / d
-    nx = dx * inv_d
-    ny = dy * inv_d
-    nz = dz * inv_d
-    overlap = ri + rj - d
-    ax, ay, az, ux, uy, uz = contact_kinematics(nx, ny, nz, overlap, ri, rj, vi0, vi1, vi2, wi0, wi1, wi2,
-                                                vj0, vj1, vj2, wj0, wj1, wj2)
-    f = contact_force(nx, ny, nz, overlap, ux, uy, uz, xi0, xi1, xi2, law[K_N], law[GAMMA_N], law[K_T],
-                      law[GAMMA_T], law[MU], spring_dt, clamp)
-    return overlap, nx, ny, nz, ax, ay, az, f
+advance_quaternion = _jit(_advance_quaternion)
+pair_contact, wall_contact = compile_contact(_jit, glue=_inline)
+wall_geometry = compile_walls(_jit, glue=_inline)
 
 
 @_inline
@@ -95,26 +67,6 @@ def _clear_slot(hist_partner, hist_xi, i, q):
     hist_xi[i, q, 0] = 0.0
     hist_xi[i, q, 1] = 0.0
     hist_xi[i, q, 2] = 0.0
-
-
-@_inline
-def _wall_geometry(wall, x, y, z, r, has_cylinder, cylinder_radius, has_plate, orifice_radius):
-    if wall == 0:
-        if has_cylinder:
-            return cylinder_contact(x, y, z, r, cylinder_radius)
-    elif has_plate:
-        return plate_contact(x, y, z, r, orifice_radius)
-    return -1.0, 0.0, 0.0, 0.0
-
-
-@_inline
-def _wall(law, wall, s, r, overlap, nx, ny, nz, v0, v1, v2, w0, w1, w2, xi0, xi1, xi2, spring_dt, clamp):
-    ax, ay, az, ux, uy, uz = contact_kinematics(nx, ny, nz, overlap, r, 0.0, v0, v1, v2, w0, w1, w2,
-                                                0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-    row = law[wall, s]
-    f = contact_force(nx, ny, nz, overlap, ux, uy, uz, xi0, xi1, xi2, row[K_N], row[GAMMA_N], row[K_T],
-                      row[GAMMA_T], row[MU], spring_dt, clamp)
-    return ax, ay, az, f
 
 
 @_parallel
@@ -183,8 +135,8 @@ def half_kick(st, p, n):
 
 @_parallel
 def _forces_loop(pos, vel, omega, species, ids, force, torque, nbr, nbr_count, hist_partner, hist_xi, wall_xi,
-                 cell_start, layers, radius, mass, pair_law, wall_law, gx, gy, gz, spring_dt, clamp, has_cylinder,
-                 cylinder_radius, has_plate, orifice_radius, n, update_history, workers):
+                 cell_start, layers, radius, mass, model, pair_law, wall_law, walls, wall_ids, gx, gy, gz,
+                 spring_dt, clamp, n, update_history, workers):
     cells_per_layer = layers[0]
     n_layers = layers[1]
     for i in prange(n):
@@ -240,8 +192,8 @@ def _forces_loop(pos, vel, omega, species, ids, force, torque, nbr, nbr_count, h
                             if update_history:  # an open contact loses its spring
                                 _clear_slot(hist_partner, hist_xi, i, q)
                             continue
-                        overlap, nx, ny, nz, ax, ay, az, f = _pair(
-                            dx, dy, dz, d2, ri, rj, pair_law[si, sj], vi0, vi1, vi2, wi0, wi1, wi2,
+                        overlap, nx, ny, nz, ax, ay, az, f = pair_contact(
+                            model, pair_law[si, sj], dx, dy, dz, d2, ri, rj, vi0, vi1, vi2, wi0, wi1, wi2,
                             vel[j, 0], vel[j, 1], vel[j, 2], omega[j, 0], omega[j, 1], omega[j, 2],
                             hist_xi[i, q, 0], hist_xi[i, q, 1], hist_xi[i, q, 2], spring_dt, clamp)
                         fx, fy, fz, tx, ty, tz = _add_contact(fx, fy, fz, tx, ty, tz, ax, ay, az, f)
@@ -261,13 +213,14 @@ def _forces_loop(pos, vel, omega, species, ids, force, torque, nbr, nbr_count, h
                             hist_xi[i, q, 2] = f[8]
 
                     # Walls: one spring slot per wall, 0 when not touching.
-                    for wall in range(2):
-                        overlap, nx, ny, nz = _wall_geometry(wall, x0, x1, x2, ri, has_cylinder, cylinder_radius,
-                                                             has_plate, orifice_radius)
+                    # len(wall_ids) is known when compiling: the loop is unrolled and each wall's
+                    # dispatch folded (a count read at run time cost the flat silo 6 % of its speed)
+                    for wall in range(len(wall_ids)):
+                        overlap, nx, ny, nz = wall_geometry(wall, x0, x1, x2, ri, walls)
                         if overlap > 0.0:
-                            ax, ay, az, f = _wall(wall_law, wall, si, ri, overlap, nx, ny, nz, vi0, vi1, vi2,
-                                                  wi0, wi1, wi2, wall_xi[i, wall, 0], wall_xi[i, wall, 1],
-                                                  wall_xi[i, wall, 2], spring_dt, clamp)
+                            ax, ay, az, f = wall_contact(model, wall_law[wall, si], overlap, nx, ny, nz, ri, vi0,
+                                                         vi1, vi2, wi0, wi1, wi2, wall_xi[i, wall, 0],
+                                                         wall_xi[i, wall, 1], wall_xi[i, wall, 2], spring_dt, clamp)
                             fx, fy, fz, tx, ty, tz = _add_contact(fx, fy, fz, tx, ty, tz, ax, ay, az, f)
                             if update_history:
                                 wall_xi[i, wall, 0] = f[6]
@@ -298,9 +251,9 @@ def compute_forces(st, p, n, update_history, workers):
     """
     spring_dt = p.dt if update_history else 0.0
     _forces_loop(st.pos, st.vel, st.omega, st.species, st.ids, st.force, st.torque, st.nbr, st.nbr_count,
-                 st.hist_partner, st.hist_xi, st.wall_xi, st.cell_start, st.layers, p.radius, p.mass, p.pair_law,
-                 p.wall_law, p.gx, p.gy, p.gz, spring_dt, p.clamp_normal, p.has_cylinder, p.cylinder_radius,
-                 p.has_plate, p.orifice_radius, n, update_history, workers)
+                 st.hist_partner, st.hist_xi, st.wall_xi, st.cell_start, st.layers, p.radius, p.mass, p.model,
+                 p.pair_law, p.wall_law, p.walls, p.wall_ids, p.gx, p.gy, p.gz, spring_dt, p.clamp_normal, n,
+                 update_history, workers)
 
 
 @_parallel
@@ -582,9 +535,8 @@ def count_contacts(st, p, n):
                 d2 += (st.pos[i, d] - st.pos[j, d]) ** 2
             if d2 < rs * rs:
                 pairs += 1
-        for wall in range(2):
-            if _wall_geometry(wall, st.pos[i, 0], st.pos[i, 1], st.pos[i, 2], ri, p.has_cylinder, p.cylinder_radius,
-                              p.has_plate, p.orifice_radius)[0] > 0.0:
+        for wall in range(len(p.wall_ids)):
+            if wall_geometry(wall, st.pos[i, 0], st.pos[i, 1], st.pos[i, 2], ri, p.walls)[0] > 0.0:
                 walls += 1
     return pairs, walls
 
@@ -630,9 +582,10 @@ def fill_contacts(st, p, n, back, pair_ids, pair_force, pair_point, pair_overlap
                 continue
             s0, s1, s2 = st.hist_xi[i, k, 0], st.hist_xi[i, k, 1], st.hist_xi[i, k, 2]  # aligned: slot k
             vj = _half_step_velocity(st, p, j, back)
-            overlap, _, _, _, ax, ay, az, f = _pair(dx, dy, dz, d2, ri, rj, p.pair_law[s, sj],
-                                           vi[0], vi[1], vi[2], vi[3], vi[4], vi[5],
-                                           vj[0], vj[1], vj[2], vj[3], vj[4], vj[5], s0, s1, s2, 0.0, p.clamp_normal)
+            overlap, _, _, _, ax, ay, az, f = pair_contact(p.model, p.pair_law[s, sj], dx, dy, dz, d2, ri, rj,
+                                                           vi[0], vi[1], vi[2], vi[3], vi[4], vi[5],
+                                                           vj[0], vj[1], vj[2], vj[3], vj[4], vj[5], s0, s1, s2, 0.0,
+                                                           p.clamp_normal)
             pair_ids[kp, 0] = own
             pair_ids[kp, 1] = partner
             for d in range(3):
@@ -645,14 +598,13 @@ def fill_contacts(st, p, n, back, pair_ids, pair_force, pair_point, pair_overlap
             pair_spring[kp, 1] = s1
             pair_spring[kp, 2] = s2
             kp += 1
-        for wall in range(2):
-            overlap, nx, ny, nz = _wall_geometry(wall, st.pos[i, 0], st.pos[i, 1], st.pos[i, 2], ri, p.has_cylinder,
-                                                 p.cylinder_radius, p.has_plate, p.orifice_radius)
+        for wall in range(len(p.wall_ids)):
+            overlap, nx, ny, nz = wall_geometry(wall, st.pos[i, 0], st.pos[i, 1], st.pos[i, 2], ri, p.walls)
             if overlap <= 0.0:
                 continue
-            ax, ay, az, f = _wall(p.wall_law, wall, s, ri, overlap, nx, ny, nz, vi[0], vi[1], vi[2], vi[3], vi[4],
-                                  vi[5], st.wall_xi[i, wall, 0], st.wall_xi[i, wall, 1], st.wall_xi[i, wall, 2],
-                                  0.0, p.clamp_normal)
+            ax, ay, az, f = wall_contact(p.model, p.wall_law[wall, s], overlap, nx, ny, nz, ri, vi[0], vi[1], vi[2],
+                                         vi[3], vi[4], vi[5], st.wall_xi[i, wall, 0], st.wall_xi[i, wall, 1],
+                                         st.wall_xi[i, wall, 2], 0.0, p.clamp_normal)
             wall_ids[kw, 0] = own
             wall_ids[kw, 1] = wall
             for d in range(3):
@@ -683,3 +635,142 @@ def forget_contacts(st, n, forget):
     """Erase every spring of the particles whose id is flagged in ``forget`` (a bool per id):
     their own rows and their entries in their partners' rows."""
     _forget_loop(st.ids, st.hist_partner, st.hist_xi, st.hist_count, st.wall_xi, forget, n)
+
+
+class CpuBackend:
+    """The state in host memory and the kernels above that step it (see
+    :class:`siloflow.engine.backend.Backend`; the slots are sorted by cell)."""
+
+    uses_threads = True  # the Numba thread count matters (the engine's tuner chooses it)
+
+    def __init__(self, arrays: Arrays, n: int, params: Params, pairs: np.ndarray, springs: np.ndarray,
+                 neighbour_capacity: int):
+        self.n = int(n)
+        self.params = params
+        self.arrays = arrays
+        self._load_springs(np.asarray(pairs, np.int64).reshape(-1, 2), np.asarray(springs, float).reshape(-1, 3),
+                           int(neighbour_capacity))
+        self.start_attempts = self.rebuild()
+
+    def _load_springs(self, pairs: np.ndarray, springs: np.ndarray, capacity: int):
+        """Springs given once per pair (ids i < j, ξ as i sees it) packed from slot 0 of the lower
+        id's row; the next rebuild puts each in its neighbour's slot (:func:`align_history`)."""
+        a, n = self.arrays, self.n
+        rows = a.slot_of[pairs[:, 0]]
+        counts = np.bincount(rows, minlength=n)
+        if max(capacity, counts.max(initial=0)) > a.nbr.shape[1]:
+            a = self.arrays = grow_neighbours(a, int(max(capacity, counts.max(initial=0))))
+        order = np.argsort(rows, kind="stable")
+        rows = rows[order]
+        column = np.arange(rows.size) - np.repeat(np.cumsum(counts) - counts, counts)
+        a.hist_partner[:n] = -1
+        a.hist_xi[:n] = 0.0
+        a.hist_partner[rows, column] = pairs[order, 1]
+        a.hist_xi[rows, column] = springs[order]
+        a.hist_count[:n] = counts
+
+    @property
+    def neighbour_capacity(self) -> int:
+        return self.arrays.nbr.shape[1]
+
+    @property
+    def half_list_capacity(self) -> int:
+        """Slots per row for the neighbours of higher id (this list's own measure)."""
+        return self.arrays.nbr.shape[1]
+
+    @property
+    def memory_bytes(self) -> int:
+        return memory_bytes(self.arrays)
+
+    # ---------------------------------------------------------------- stepping
+    def rebuild(self, by_id: bool = False) -> int:
+        a, n = self.arrays, self.n
+        if by_id:
+            a.order[:n] = np.argsort(a.ids[:n], kind="stable")
+            permute(a, n)
+        attempts = 0
+        while True:
+            most = rebuild(self.arrays, self.params, n)
+            attempts += 1
+            if most <= self.arrays.nbr.shape[1]:
+                return attempts
+            self.arrays = grow_neighbours(self.arrays, int(most * 1.25) + 2)
+
+    def compute_forces(self, update_history: bool, threads: int):
+        numba.set_num_threads(threads)
+        compute_forces(self.arrays, self.params, self.n, update_history, numba.get_num_threads())
+
+    def advance(self, n_steps: int, threads: int) -> tuple[int, int, int]:
+        numba.set_num_threads(threads)
+        workers = numba.get_num_threads()
+        status, done, rebuilds = advance(self.arrays, self.params, self.n, n_steps, workers)
+        if status == NEIGHBOUR_OVERFLOW:  # finish the step after growing the list
+            rebuilds += self.rebuild()
+            compute_forces(self.arrays, self.params, self.n, True, workers)
+            half_kick(self.arrays, self.params, self.n)
+            status = OUTLET  # that step's outlet count was not taken: the engine looks
+            done += 1
+        return status, done, rebuilds
+
+    def set_params(self, params: Params):
+        self.params = params
+
+    # ---------------------------------------------------------------- editing
+    def _forget(self, ids: np.ndarray):
+        forget = np.zeros(self.arrays.slot_of.shape[0], np.bool_)
+        forget[ids] = True
+        forget_contacts(self.arrays, self.n, forget)
+
+    def remove(self, ids: np.ndarray) -> int:
+        a = self.arrays
+        slots = a.slot_of[ids]
+        self._forget(ids)
+        keep = np.ones(self.n, bool)
+        keep[slots] = False
+        a.order[: self.n] = np.r_[np.flatnonzero(keep), slots]  # the removed go last, then are cut off
+        permute(a, self.n)
+        a.slot_of[ids] = -1
+        self.n = int(keep.sum())
+        return self.rebuild() if self.n else 0
+
+    def relocate(self, ids: np.ndarray, positions: np.ndarray, velocities: np.ndarray) -> int:
+        a, p = self.arrays, self.params
+        slots = a.slot_of[ids]
+        self._forget(ids)
+        a.pos[slots] = positions
+        a.vel[slots] = velocities
+        a.omega[slots] = 0.0
+        a.torque[slots] = 0.0
+        a.force[slots] = p.mass[a.species[slots]][:, None] * np.array([p.gx, p.gy, p.gz])
+        return self.rebuild()
+
+    def set_species(self, ids: np.ndarray, species: np.ndarray):
+        self.arrays.species[self.arrays.slot_of[ids]] = species
+
+    # ---------------------------------------------------------------- reading
+    def below_outlet(self) -> np.ndarray:
+        a, n = self.arrays, self.n
+        return np.sort(a.ids[:n][a.pos[:n, 2] < self.params.outlet_z])
+
+    def read(self, name: str) -> np.ndarray:
+        return getattr(self.arrays, name)[: self.n]
+
+    def springs(self) -> tuple[np.ndarray, np.ndarray]:
+        a, n = self.arrays, self.n
+        filled = a.hist_partner[:n] >= 0
+        pairs = np.stack([np.repeat(a.ids[:n], filled.sum(axis=1)), a.hist_partner[:n][filled]],
+                         axis=1).astype(np.int64)
+        order = np.lexsort((pairs[:, 1], pairs[:, 0]))
+        return pairs[order], a.hist_xi[:n][filled][order]
+
+    def contacts(self, back: float) -> tuple[np.ndarray, ...]:
+        n_pairs, n_walls = count_contacts(self.arrays, self.params, self.n)
+        tables = (*contact_table(n_pairs), *contact_table(n_walls))
+        fill_contacts(self.arrays, self.params, self.n, back, *tables)
+        return tables
+
+
+def contact_table(rows: int) -> tuple[np.ndarray, ...]:
+    """Empty arrays of one table of :class:`siloflow.engine.Contacts`: ids, force, point, overlap, spring."""
+    return (np.zeros((rows, 2), np.int64), np.zeros((rows, 3)), np.zeros((rows, 3)), np.zeros(rows),
+            np.zeros((rows, 3)))

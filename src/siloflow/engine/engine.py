@@ -11,18 +11,18 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from ..geometry.silo import Silo
-from ..physics.parameters import ContactTable, Material
+from ..geometry.silo import WALL_NAMES, Silo
+from ..physics.contact import K_N
+from ..physics.parameters import ContactTable, Material, elastic_energy
 from ..physics.species import SpeciesTable
 from .._threading import available_cores
-from . import cpu
-from .state import Arrays, Params, allocate, grow_neighbours, memory_bytes
+from .backend import DONE, NUMERICAL_FAULT
+from .cpu import CpuBackend
+from .state import Params, allocate
 from .tuning import ThreadTuner
 
 GRAVITY = (0.0, 0.0, -10.0)  # m/s^2, the paper's g along −z
 DEVICES = ("cpu", "gpu", "auto")
-# The per-particle arrays a reader may fetch from the GPU (names of state.Arrays fields).
-PARTICLE_ARRAYS = ("pos", "vel", "omega", "quat", "force", "torque", "species", "wall_xi")
 # Deepest overlap allowed, as a fraction of the smaller radius (of the particle, for a wall). A
 # head-on impact at the design speed V_c overlaps 0.4 % of r_b with the paper's Young's modulus,
 # 7 % with the tiny preset's; a quarter means the contact law no longer holds the particles apart.
@@ -61,7 +61,8 @@ class Contacts:
     pairs        (M, 2) particle ids (i < j);  pair_force (M, 3) force on i;  pair_point (M, 3)
                  contact point;  pair_overlap (M,) δ;  pair_spring (M, 3) tangential spring ξ
                  as i sees it (j would see −ξ).
-    wall_pairs   (K, 2) (particle id, wall id: 0 cylinder, 1 plate);  wall_force, wall_point,
+    wall_pairs   (K, 2) (particle id, wall id: 0 cylinder, 1 plate, 2 cone; see
+                 :mod:`siloflow.geometry.silo`);  wall_force, wall_point,
                  wall_overlap, wall_spring likewise.
     """
 
@@ -84,10 +85,11 @@ class EngineState:
 
     ids (N,) int, species (N,) int, positions, velocities, angular_velocities (N, 3),
     orientations (N, 4), forces, torques (N, 3) at the last evaluation; spring_pairs (M, 2)
-    (i < j ids) and springs (M, 3) the tangential springs as i sees them; wall_springs (N, 2, 3)
-    per particle and wall; steps (time = steps × dt), dt, orifice_open,
-    removed_mass, removed_count, forces_from_half_step, neighbour_capacity, history_capacity (the
-    same: a spring slot per neighbour slot; kept so that checkpoints keep their layout).
+    (i < j ids) and springs (M, 3) the tangential springs as i sees them; wall_springs (N, W, 3)
+    per particle and wall (W = Silo.walls_in_use: 2 for the flat silo, 3 with a hopper); steps
+    (time = steps × dt), dt, orifice_open, removed_mass, removed_count, forces_from_half_step,
+    neighbour_capacity, history_capacity (the same: a spring slot per neighbour slot; kept so that
+    checkpoints keep their layout).
     """
 
     ids: np.ndarray
@@ -175,8 +177,18 @@ class Engine:
                  angular_velocities=None, orientations=None, dt: float | None = None, skin: float | None = None,
                  gravity=GRAVITY, threads: int | None = None, force_dt: bool = False,
                  neighbour_capacity: int = 16, ids=None, device: str = "cpu", health_checks: bool = True):
-        self.device = resolve_device(device)
-        self._gpu = None
+        device = resolve_device(device)
+        self._setup(positions, species, radii, species_table, material, walls, velocities, angular_velocities,
+                    orientations, dt, skin, gravity, threads, force_dt, neighbour_capacity, ids, health_checks)
+        self._start(device, np.zeros((0, 2), np.int64), np.zeros((0, 3)), int(neighbour_capacity))
+        self._forces(update_history=False)
+        problem = self._health(running=False)
+        if problem:
+            raise ValueError(f"initial state refused: {problem}")
+
+    def _setup(self, positions, species, radii, species_table, material, walls, velocities, angular_velocities,
+               orientations, dt, skin, gravity, threads, force_dt, neighbour_capacity, ids, health_checks):
+        """Check the input and fill the host arrays (the backend is made from them by _start)."""
         pos = np.asarray(positions, dtype=np.float64)
         if pos.ndim != 2 or pos.shape[1] != 3 or pos.shape[0] == 0:
             raise ValueError(f"positions: shape {pos.shape} should be (N, 3) with N >= 1")
@@ -210,7 +222,7 @@ class Engine:
         if dt is None:
             dt = self.table.time_step()
         for message in self.table.check_time_step(float(dt), force=force_dt):
-            warnings.warn(message, stacklevel=2)
+            warnings.warn(message, stacklevel=3)
         r_min = min(species_table.radius)
         r_max = max(species_table.radius)
         skin = 0.2 * r_min if skin is None else float(skin)
@@ -222,14 +234,13 @@ class Engine:
         if threads is not None and not (1 <= int(threads) <= numba.config.NUMBA_NUM_THREADS):
             raise ValueError(f"threads = {threads!r} must be between 1 and {numba.config.NUMBA_NUM_THREADS}")
         self.threads = None if threads is None else int(threads)
-        self._tuner = ThreadTuner(available_cores()) if threads is None else None
         self.thread_steps: dict[int, int] = {}  # CPU steps run on each thread count
         self._r_max = r_max
         self.health_checks = bool(health_checks)
         self._base_params = dict(
             radius=species_table.radii, mass=species_table.mass, inv_mass=1.0 / species_table.mass,
-            inv_inertia=1.0 / species_table.inertia, pair_law=self.table.pair_law, wall_law=self.table.wall_law,
-            gx=g[0], gy=g[1], gz=g[2],
+            inv_inertia=1.0 / species_table.inertia, model=self.table.model, pair_law=self.table.pair_law,
+            wall_law=self.table.wall_law, gx=g[0], gy=g[1], gz=g[2],
             dt=float(dt), skin=skin, cell_size=2.0 * r_max + skin, clamp_normal=bool(material.clamp_normal))
         self._set_walls(self.walls)
 
@@ -241,7 +252,8 @@ class Engine:
         if ids.shape != (n,) or not np.issubdtype(ids.dtype, np.integer) or ids.min() < 0 \
                 or np.unique(ids).size != n:
             raise ValueError(f"ids: {n} distinct non-negative integers are needed")
-        self._arrays = allocate(capacity=n, n_ids=int(ids.max()) + 1, nbr_cap=int(neighbour_capacity))
+        self._arrays = allocate(capacity=n, n_ids=int(ids.max()) + 1, nbr_cap=int(neighbour_capacity),
+                                n_walls=self.walls.walls_in_use)
         a = self._arrays
         a.pos[:] = pos
         a.vel[:] = _as_vectors("velocities", velocities, n, 3)
@@ -258,57 +270,30 @@ class Engine:
         a.ids[:] = ids
         a.slot_of[ids] = np.arange(n, dtype=np.int32)
         self._n = n
-        self._alive = a.slot_of >= 0  # by id (the GPU's slots live on the device)
+        self._alive = a.slot_of >= 0  # by id (the backend keeps the slots)
         self._species_of_id = np.full(a.slot_of.size, -1, np.int64)
         self._species_of_id[ids] = species
-        self._fresh, self._host_contacts_fresh = set(), True
         self.steps = 0
         self.rebuilds = 0
         self.removed_mass = 0.0
         self.removed_count = 0
-        if self.device == "gpu":
-            self._attach_gpu(np.zeros((0, 2), np.int64), np.zeros((0, 3)), 2 * int(neighbour_capacity))
-        else:
-            self._rebuild()
-        self._forces(update_history=False)
-        problem = self._health(running=False)
-        if problem:
-            raise ValueError(f"initial state refused: {problem}")
         self._fault: str | None = None
+        self._backend = None
 
-    def _attach_gpu(self, spring_pairs, springs, neighbour_capacity: int):
-        """Move the run to the GPU: the host arrays (particles, wall springs) and the given springs
-        go to the device, where the list is built; from now on the device holds the state."""
-        from . import gpu
-        self.device = "gpu"
-        self._gpu = gpu.GpuState(self._arrays, self._n, self._params, spring_pairs, springs, neighbour_capacity)
-        self.rebuilds += 1
-        self._stale()
-
-    def _stale(self):
-        """The device state changed: the host copy must be fetched again before it is read."""
-        self._fresh, self._host_contacts_fresh = set(), False
-
-    def _host(self, *names) -> Arrays:
-        """The host arrays, with ``ids`` and the named particle arrays as they are now (fetched
-        from the GPU, in its slot order, if they changed since they were last fetched)."""
-        if self._gpu is not None:
-            missing = [name for name in ("ids", *names) if name not in self._fresh]
-            if missing:
-                self._gpu.download(self._arrays, missing)
-                self._fresh.update(missing)
-        return self._arrays
-
-    def _host_with_contacts(self) -> Arrays:
-        """The host arrays with a neighbour list and the springs aligned to it (from the GPU: all
-        particle arrays and the springs are fetched and the list is built on the host)."""
-        if not self._host_contacts_fresh:
-            self._host(*PARTICLE_ARRAYS)
-            pairs, springs = self._gpu.springs()
-            self._rebuild_host()
-            self._load_springs(pairs, springs)
-            self._host_contacts_fresh = True
-        return self._arrays
+    def _start(self, device: str, spring_pairs, springs, neighbour_capacity: int):
+        """Hand the host arrays and these springs to a backend on ``device``, which builds its list;
+        from then on the backend holds the state. ``neighbour_capacity``: slots per particle for
+        the neighbours of higher id (the GPU's rows list every neighbour and take twice as many)."""
+        if device == "gpu":
+            from .gpu import GpuBackend as backend
+        else:
+            backend = CpuBackend
+        self.device = device
+        self._backend = backend(self._arrays, self._n, self._params, spring_pairs, springs, neighbour_capacity)
+        del self._arrays  # the backend's now
+        self.rebuilds += self._backend.start_attempts
+        uses_threads = self._backend.uses_threads
+        self._tuner = ThreadTuner(available_cores()) if self.threads is None and uses_threads else None
 
     # ----------------------------------------------------------------- configuration
     def _set_walls(self, walls: Silo):
@@ -322,12 +307,10 @@ class Engine:
         domain = math.inf
         if walls.cylinder_radius is not None and self.health_checks:
             domain = walls.cylinder_radius + 2.0 * self._r_max
-        self._params = Params(**self._base_params, has_cylinder=walls.cylinder_radius is not None,
-                              cylinder_radius=walls.cylinder_radius or 0.0, has_plate=bool(walls.plate),
-                              orifice_radius=float(walls.effective_orifice_radius), outlet_z=float(outlet),
-                              domain_radius=domain)
-        if getattr(self, "_gpu", None) is not None:
-            self._gpu.set_walls(self._params)
+        self._params = Params(**self._base_params, walls=walls.parameters(),
+                              wall_ids=tuple(range(walls.walls_in_use)), outlet_z=float(outlet), domain_radius=domain)
+        if getattr(self, "_backend", None) is not None:
+            self._backend.set_params(self._params)
 
     def open_orifice(self):
         """Open the hole in the bottom plate (takes effect at the next step)."""
@@ -351,40 +334,19 @@ class Engine:
     # ----------------------------------------------------------------- stepping
     @property
     def threads_used(self) -> int:
-        """The CPU threads the engine steps with now: ``threads``, or the count its tuner chose."""
-        return self.threads if self._tuner is None else self._tuner.best
-
-    def _threads(self, count: int | None = None) -> int:
-        numba.set_num_threads(count or self.threads_used)
-        return numba.get_num_threads()
+        """The CPU threads the engine steps with now: ``threads``, or the count its tuner chose
+        (all of Numba's threads when the backend does not use them)."""
+        if self._tuner is not None:
+            return self._tuner.best
+        return self.threads or numba.config.NUMBA_NUM_THREADS
 
     def _rebuild(self):
         """Rebuild the neighbour list, growing its rows until every particle's neighbours fit."""
-        if self._gpu is not None:
-            self.rebuilds += self._gpu.rebuild()
-            self._stale()
-        else:
-            self.rebuilds += self._rebuild_host()
-
-    def _rebuild_host(self) -> int:
-        """The CPU's sort and list (the GPU engine's host copy uses it to read contacts). Returns
-        the attempts."""
-        attempts = 0
-        self._threads()
-        while True:
-            most = cpu.rebuild(self._arrays, self._params, self._n)
-            attempts += 1
-            if most <= self._arrays.nbr.shape[1]:
-                return attempts
-            self._arrays = grow_neighbours(self._arrays, int(most * 1.25) + 2)
+        self.rebuilds += self._backend.rebuild()
 
     def _forces(self, update_history: bool):
         self._forces_from_half_step = update_history
-        if self._gpu is not None:
-            self._gpu.compute_forces(update_history)
-            self._stale()
-        else:
-            cpu.compute_forces(self._arrays, self._params, self._n, update_history, self._threads())
+        self._backend.compute_forces(update_history, self.threads_used)
 
     def step(self, n_steps: int = 1, on_outlet=None) -> None:
         """Advance ``n_steps`` time steps.
@@ -399,12 +361,8 @@ class Engine:
             raise NumericalError(self._fault)
         remaining = int(n_steps)
         while remaining > 0 and self._n > 0:
-            if self._gpu is not None:
-                status, done, rebuilds = self._gpu.advance(remaining)
-                self._stale()
-            else:
-                status, done, rebuilds = self._advance_cpu(remaining)
-            if status == cpu.NUMERICAL_FAULT:
+            status, done, rebuilds = self._advance(remaining)
+            if status == NUMERICAL_FAULT:
                 self.steps += done
                 self._fault = f"step {self.steps + 1}: {self._health()}"
                 raise NumericalError(self._fault)
@@ -413,27 +371,23 @@ class Engine:
                 self._forces_from_half_step = True
             self.steps += done
             remaining -= done
-            if status != cpu.DONE:
-                ids = self._below_outlet()
+            if status != DONE:
+                ids = self._backend.below_outlet()
                 if ids.size:
                     (on_outlet or Engine.remove)(self, ids)
 
-    def _advance_cpu(self, remaining: int) -> tuple[int, int, int]:
-        """Up to ``remaining`` steps on the CPU, with the thread count (and for no more steps
-        than) the tuner's current segment asks for; its wall time goes back to the tuner."""
+    def _advance(self, remaining: int) -> tuple[int, int, int]:
+        """Up to ``remaining`` steps, with the thread count (and for no more steps than) the tuner's
+        current segment asks for; its wall time goes back to the tuner."""
         n = self._n
-        threads, steps = (self.threads, remaining) if self._tuner is None else self._tuner.plan(n)
+        threads, steps = (self.threads_used, remaining) if self._tuner is None else self._tuner.plan(n)
         steps = min(steps, remaining)
         start = time.perf_counter()
-        status, done, rebuilds = cpu.advance(self._arrays, self._params, n, steps, self._threads(threads))
-        if status == cpu.NEIGHBOUR_OVERFLOW:  # finish the step after growing the list
-            self._rebuild()
-            self._forces(update_history=True)
-            cpu.half_kick(self._arrays, self._params, n)
-            done += 1
+        status, done, rebuilds = self._backend.advance(steps, threads)
         if self._tuner is not None:
             self._tuner.record(done, float(done) * n, time.perf_counter() - start)
-        self.thread_steps[threads] = self.thread_steps.get(threads, 0) + done
+        if self._backend.uses_threads:
+            self.thread_steps[threads] = self.thread_steps.get(threads, 0) + done
         return status, done, rebuilds
 
     @property
@@ -463,9 +417,7 @@ class Engine:
     def _health(self, running: bool = True) -> str:
         """'' when the state is sound, else one line: which particle, what, and (``running``) the
         likely cause with the Δt that would resolve the contacts."""
-        a = self._host(*PARTICLE_ARRAYS)
-        n = self._n
-        pos, vel = a.pos[:n], a.vel[:n]
+        ids, pos, vel = (self._backend.read(name) for name in ("ids", "pos", "vel"))
         t_c = self.table.collision_time()
         too_long = (f"Δt = {self.dt:.3g} s is {self.dt / t_c:.2g} t_c (t_c = {t_c:.3g} s); "
                     f"Δt ≤ t_c/50 = {t_c / 50:.3g} s resolves every contact")
@@ -476,32 +428,26 @@ class Engine:
         bad = ~np.all(np.isfinite(pos) & np.isfinite(vel), axis=1)
         if bad.any():
             i = int(np.flatnonzero(bad)[0])
-            return f"particle {a.ids[i]} has a position or velocity that is not finite ({too_long})"
+            return f"particle {ids[i]} has a position or velocity that is not finite ({too_long})"
         if not self.health_checks:
             return ""
         rho = np.hypot(pos[:, 0], pos[:, 1])
         if (rho > self._params.domain_radius).any():
             i = int(np.argmax(rho))
-            return (f"particle {a.ids[i]} is {rho[i] - self.walls.cylinder_radius:.3g} m outside the cylinder wall "
+            return (f"particle {ids[i]} is {rho[i] - self.walls.cylinder_radius:.3g} m outside the cylinder wall "
                     f"(R_c = {self.walls.cylinder_radius:.4g} m)" + (f": {too_long}" if running else ""))
         c = self.contacts()
         radius = self.species_table.radii
         species = self._species_of_id
         pair = c.pair_overlap / np.minimum(radius[species[c.pairs[:, 0]]], radius[species[c.pairs[:, 1]]])
         wall = c.wall_overlap / radius[species[c.wall_pairs[:, 0]]]
-        for ratio, ids, kind in ((pair, c.pairs, "pair"), (wall, c.wall_pairs, "wall")):
+        for ratio, pair_ids, kind in ((pair, c.pairs, "pair"), (wall, c.wall_pairs, "wall")):
             if (ratio > MAX_OVERLAP_FRACTION).any():
                 k = int(np.argmax(ratio))
-                what = f"particle {ids[k, 1]}" if kind == "pair" else ("the cylinder", "the bottom plate")[ids[k, 1]]
-                return (f"particle {ids[k, 0]} overlaps {what} by {ratio[k]:.2f} of the smaller radius "
+                what = f"particle {pair_ids[k, 1]}" if kind == "pair" else f"the {WALL_NAMES[pair_ids[k, 1]]} wall"
+                return (f"particle {pair_ids[k, 0]} overlaps {what} by {ratio[k]:.2f} of the smaller radius "
                         f"(limit {MAX_OVERLAP_FRACTION}){cause}")
         return ""
-
-    def _below_outlet(self) -> np.ndarray:
-        if self._gpu is not None:
-            return self._gpu.below_outlet()
-        a = self._arrays
-        return np.sort(a.ids[: self._n][a.pos[: self._n, 2] < self._params.outlet_z])
 
     # ----------------------------------------------------------------- editing
     def _checked_ids(self, ids) -> np.ndarray:
@@ -514,14 +460,6 @@ class Engine:
             raise ValueError(f"particle id {int(bad[0])} is not in the engine")
         return ids
 
-    def _slots_of(self, ids) -> np.ndarray:
-        return self._arrays.slot_of[self._checked_ids(ids)]
-
-    def _forget(self, slots):
-        forget = np.zeros(self._arrays.slot_of.shape[0], np.bool_)
-        forget[self._arrays.ids[slots]] = True
-        cpu.forget_contacts(self._arrays, self._n, forget)
-
     def remove(self, ids) -> None:
         """Take particles out (their contacts are forgotten on both sides)."""
         ids = self._checked_ids(ids)
@@ -530,22 +468,8 @@ class Engine:
         self.removed_mass += float(self.species_table.mass[self._species_of_id[ids]].sum())
         self.removed_count += ids.size
         self._alive[ids] = False
-        if self._gpu is not None:
-            self.rebuilds += self._gpu.remove(ids)
-            self._n -= ids.size
-            self._stale()
-            return
-        a = self._arrays
-        slots = a.slot_of[ids]
-        self._forget(slots)
-        keep = np.ones(self._n, bool)
-        keep[slots] = False
-        a.order[: self._n] = np.r_[np.flatnonzero(keep), slots]  # the removed go last, then are cut off
-        cpu.permute(a, self._n)
-        a.slot_of[ids] = -1
-        self._n = int(keep.sum())
-        if self._n:
-            self._rebuild()
+        self.rebuilds += self._backend.remove(ids)
+        self._n -= ids.size
 
     def relocate(self, ids, positions, velocities=None) -> None:
         """Move particles to new positions (at rest unless ``velocities``), erasing their contacts.
@@ -559,20 +483,7 @@ class Engine:
         pos = _as_vectors("positions", np.asarray(positions, dtype=float).reshape(-1, 3)[order], checked.size, 3)
         vel = _as_vectors("velocities", None if velocities is None
                           else np.asarray(velocities, dtype=float).reshape(-1, 3)[order], checked.size, 3)
-        if self._gpu is not None:
-            self.rebuilds += self._gpu.relocate(checked, pos, vel)
-            self._stale()
-            return
-        slots = self._arrays.slot_of[checked]
-        a = self._arrays
-        self._forget(slots)
-        a.pos[slots] = pos
-        a.vel[slots] = vel
-        a.omega[slots] = 0.0
-        a.torque[slots] = 0.0
-        m = self.species_table.mass[a.species[slots]]
-        a.force[slots] = m[:, None] * np.array([self._params.gx, self._params.gy, self._params.gz])
-        self._rebuild()
+        self.rebuilds += self._backend.relocate(checked, pos, vel)
 
     def set_species(self, ids, species) -> None:
         """Change the species (radius, mass, inertia) of particles, e.g. the paper's size reduction.
@@ -589,10 +500,7 @@ class Engine:
             raise ValueError(f"species: index {int(bad[0])} is not in the table of {self.species_table.count} species")
         species = species[np.argsort(np.asarray(ids).reshape(-1))]  # in the order of the sorted ids
         self._species_of_id[checked] = species
-        if self._gpu is not None:
-            self._gpu.set_species(checked, species)
-        else:
-            self._arrays.species[self._arrays.slot_of[checked]] = species
+        self._backend.set_species(checked, species)
         self._rebuild()
         self._forces(update_history=False)
 
@@ -604,22 +512,9 @@ class Engine:
         :meth:`from_state` does, so that this run continued and a run restored from the returned
         state sum every force in the same order and stay bitwise identical.
         """
-        a, n = self._arrays, self._n
-        if self._gpu is not None:
-            # The GPU's sort (by cell, then id) and list depend on positions and ids only.
-            self._rebuild()
-            pairs, springs = self._gpu.springs()
-            capacity = -(-self._gpu.neighbour_capacity // 2)  # as half-list slots, the CPU's measure
-        else:
-            a.order[:n] = np.argsort(a.ids[:n], kind="stable")
-            cpu.permute(a, n)
-            self._rebuild()
-            filled = a.hist_partner[:n] >= 0
-            pairs = np.stack([np.repeat(a.ids[:n], filled.sum(axis=1)), a.hist_partner[:n][filled]],
-                             axis=1).astype(np.int64)
-            order = np.lexsort((pairs[:, 1], pairs[:, 0]))
-            pairs, springs = pairs[order], a.hist_xi[:n][filled][order]
-            capacity = a.nbr.shape[1]
+        self.rebuilds += self._backend.rebuild(by_id=True)
+        pairs, springs = self._backend.springs()
+        capacity = self._backend.half_list_capacity
         return EngineState(
             ids=self.ids, species=self.species, positions=self.positions, velocities=self.velocities,
             angular_velocities=self.angular_velocities, orientations=self.orientations, forces=self.forces,
@@ -638,47 +533,30 @@ class Engine:
         rounding: the two sum the contact forces in different orders)."""
         device = resolve_device(device)
         walls = dataclasses.replace(walls if walls is not None else Silo.none(), orifice_open=state.orifice_open)
-        engine = cls(state.positions, species=state.species, species_table=species_table, material=material,
-                     walls=walls, velocities=state.velocities, angular_velocities=state.angular_velocities,
-                     orientations=state.orientations, dt=state.dt, skin=skin, gravity=gravity, threads=threads,
-                     force_dt=True, neighbour_capacity=state.neighbour_capacity,
-                     ids=state.ids, health_checks=health_checks)
+        engine = cls.__new__(cls)
+        engine._setup(state.positions, state.species, None, species_table, material, walls, state.velocities,
+                      state.angular_velocities, state.orientations, state.dt, skin, gravity, threads, True,
+                      state.neighbour_capacity, state.ids, health_checks)
         a = engine._arrays
         slots = a.slot_of[np.asarray(state.ids)]
         a.quat[slots] = state.orientations  # as stored, not renormalised
         a.force[slots] = state.forces
         a.torque[slots] = state.torques
-        a.wall_xi[slots] = state.wall_springs
-        pairs = np.asarray(state.spring_pairs, dtype=np.int64).reshape(-1, 2)
-        springs = np.asarray(state.springs, dtype=np.float64).reshape(-1, 3)
-        engine._load_springs(pairs, springs)
+        wall_springs = np.asarray(state.wall_springs, dtype=np.float64)
+        if wall_springs.shape[1:] != a.wall_xi.shape[1:]:
+            raise ValueError(f"state: wall springs of shape {wall_springs.shape} do not fit a silo of "
+                             f"{a.wall_xi.shape[1]} walls")
+        a.wall_xi[slots] = wall_springs
         engine.steps = int(state.steps)
         engine.removed_mass = float(state.removed_mass)
         engine.removed_count = int(state.removed_count)
         engine._forces_from_half_step = bool(state.forces_from_half_step)
-        if device == "gpu":
-            engine._attach_gpu(pairs, springs, 2 * int(state.neighbour_capacity))
+        engine._start(device, np.asarray(state.spring_pairs, dtype=np.int64).reshape(-1, 2),
+                      np.asarray(state.springs, dtype=np.float64).reshape(-1, 3), int(state.neighbour_capacity))
+        problem = engine._health(running=False)
+        if problem:
+            raise ValueError(f"state refused: {problem}")
         return engine
-
-    def _load_springs(self, pairs: np.ndarray, springs: np.ndarray):
-        """Put springs given once per pair (ids i < j, ξ as i sees it) in the host rows, aligned
-        with the host neighbour list."""
-        a, n = self._arrays, self._n
-        most = np.bincount(a.slot_of[pairs[:, 0]], minlength=n).max(initial=0)
-        if most > a.nbr.shape[1]:  # only for a state not made by Engine.state()
-            a = self._arrays = grow_neighbours(a, int(most))
-            self._rebuild_host()
-        rows = a.slot_of[pairs[:, 0]]
-        order = np.argsort(rows, kind="stable")
-        rows = rows[order]
-        counts = np.bincount(rows, minlength=n)
-        column = np.arange(rows.size) - np.repeat(np.cumsum(counts) - counts, counts)
-        a.hist_partner[:n] = -1
-        a.hist_xi[:n] = 0.0
-        a.hist_partner[rows, column] = pairs[order, 1]
-        a.hist_xi[rows, column] = springs[order]
-        a.hist_count[:n] = counts
-        cpu.align_history(a, n)  # packed rows → one slot per neighbour
 
     # ----------------------------------------------------------------- reading
     @property
@@ -687,9 +565,8 @@ class Engine:
         return self._n
 
     def _by_id(self, name: str) -> np.ndarray:
-        a = self._host(name)
-        order = np.argsort(a.ids[: self._n], kind="stable")
-        return getattr(a, name)[: self._n][order].copy()
+        order = np.argsort(self._backend.read("ids"), kind="stable")
+        return self._backend.read(name)[order].copy()
 
     @property
     def ids(self) -> np.ndarray:
@@ -734,16 +611,7 @@ class Engine:
 
     def contacts(self) -> Contacts:
         """Every contact at the last force evaluation (see :class:`Contacts`)."""
-        a, p = self._host_with_contacts(), self._params
-        n_pairs, n_walls = cpu.count_contacts(a, p, self._n)
-        def table(rows):
-            return (np.zeros((rows, 2), np.int64), np.zeros((rows, 3)), np.zeros((rows, 3)), np.zeros(rows),
-                    np.zeros((rows, 3)))
-        out = Contacts(*table(n_pairs), *table(n_walls))
-        back = 0.5 if self._forces_from_half_step else 0.0
-        cpu.fill_contacts(a, p, self._n, back, out.pairs, out.pair_force, out.pair_point, out.pair_overlap,
-                          out.pair_spring, out.wall_pairs, out.wall_force, out.wall_point, out.wall_overlap,
-                          out.wall_spring)
+        out = Contacts(*self._backend.contacts(0.5 if self._forces_from_half_step else 0.0))
         order = np.lexsort((out.pairs[:, 1], out.pairs[:, 0]))
         wall_order = np.lexsort((out.wall_pairs[:, 1], out.wall_pairs[:, 0]))
         return Contacts(*(x[order] for x in table_fields(out, "pair")),
@@ -751,35 +619,35 @@ class Engine:
 
     def energy(self) -> dict[str, float]:
         """Energies (J): translational and rotational kinetic, gravitational (from z = 0 along g),
-        and the elastic energy of the normal springs, ½ k_n δ² summed over contacts."""
+        and the elastic energy of the normal springs summed over contacts (½ k_n δ² for the linear
+        law, (2/5) K_n δ^{5/2} for Hertz–Mindlin)."""
         m = self.masses
         inertia = self.species_table.inertia[self.species]
         pos = self.positions
         g = np.array([self._params.gx, self._params.gy, self._params.gz])
         c = self.contacts()
-        species = np.empty(self._arrays.slot_of.shape[0], np.int64)
-        species[self.ids] = self.species
-        k_pair = self.table.k_n[species[c.pairs[:, 0]], species[c.pairs[:, 1]]]
-        k_wall = self.table.wall_k_n[c.wall_pairs[:, 1], species[c.wall_pairs[:, 0]]]
+        species = self._species_of_id
+        k_pair = self.table.pair_law[species[c.pairs[:, 0]], species[c.pairs[:, 1]], K_N]
+        k_wall = self.table.wall_law[c.wall_pairs[:, 1], species[c.wall_pairs[:, 0]], K_N]
+        model = self.table.model
         return {
             "kinetic_translational": float(0.5 * np.sum(m * np.sum(self.velocities**2, axis=1))),
             "kinetic_rotational": float(0.5 * np.sum(inertia * np.sum(self.angular_velocities**2, axis=1))),
             "gravitational": float(-np.sum(m * (pos @ g))),
-            "elastic": float(0.5 * np.sum(k_pair * c.pair_overlap**2) + 0.5 * np.sum(k_wall * c.wall_overlap**2)),
+            "elastic": float(np.sum(elastic_energy(model, k_pair, c.pair_overlap))
+                             + np.sum(elastic_energy(model, k_wall, c.wall_overlap))),
         }
 
     @property
     def memory_bytes(self) -> int:
         """Bytes held by the engine's arrays (on the GPU: its device arrays)."""
-        return self._gpu.memory_bytes if self._gpu is not None else memory_bytes(self._arrays)
+        return self._backend.memory_bytes
 
     @property
     def capacities(self) -> dict[str, int]:
         """Slots per particle of the neighbour list (each with its contact-spring slot; on the GPU
         a row lists every neighbour, on the CPU only those of higher id)."""
-        if self._gpu is not None:
-            return {"neighbours": self._gpu.neighbour_capacity}
-        return {"neighbours": self._arrays.nbr.shape[1]}
+        return {"neighbours": self._backend.neighbour_capacity}
 
 
 __all__ = ["Engine", "EngineState", "Contacts", "GRAVITY", "NumericalError", "MAX_OVERLAP_FRACTION"]

@@ -37,34 +37,34 @@ import numba
 import numpy as np
 from numba import cuda
 
-from ..geometry import silo as _silo
-from ..physics import contact as _contact
-from ..physics import rotation as _rotation
-from .cpu import DONE, GAMMA_N, GAMMA_T, K_N, K_T, MU, NUMERICAL_FAULT, OUTLET
+from ..geometry.silo import compile_walls
+from ..physics.contact import compile_contact
+from ..physics.rotation import advance_quaternion as _advance_quaternion
+from .backend import DONE, NUMERICAL_FAULT, OUTLET
 
-contact_kinematics = cuda.jit(device=True)(_contact.contact_kinematics)
-contact_force = cuda.jit(device=True)(_contact.contact_force)
-advance_quaternion = cuda.jit(device=True)(_rotation.advance_quaternion)
-cylinder_contact = cuda.jit(device=True)(_silo.cylinder_contact)
-plate_contact = cuda.jit(device=True)(_silo.plate_contact)
+_device = cuda.jit(device=True)
+advance_quaternion = _device(_advance_quaternion)
+pair_contact, wall_contact = compile_contact(_device)
+wall_geometry = compile_walls(_device)
 
 SIMULATED = bool(numba.config.ENABLE_CUDASIM)
 THREADS = 32 if SIMULATED else 128       # threads per block
 SCAN_THREADS = 32 if SIMULATED else 1024  # the single block of the prefix sum
 _kernel = cuda.jit(cache=not SIMULATED)
-_device = cuda.jit(device=True)
 
 # Device flags (int64). Steps are numbered by the host; "never" is a step that never comes.
 # BELOW, NEED: the first step of the batch with a particle below the outlet / beyond skin/2;
 # OVERFLOW, MOST: a neighbour row did not fit, and the largest count; COUNT: a counter;
-# FAULT: the first step with a position or velocity not finite, or a centre beyond DOMAIN_R.
-BELOW, NEED, OVERFLOW, MOST, COUNT, FAULT = range(6)
+# FAULT: the first step with a position or velocity not finite, or a centre beyond DOMAIN_R;
+# WALL_COUNT: a second counter.
+BELOW, NEED, OVERFLOW, MOST, COUNT, FAULT, WALL_COUNT = range(7)
 N_FLAGS = 8
 NEVER = 2**62
-# Rows of the per-species table and entries of the scalar table.
+# Rows of the per-species table and entries of the scalar table (the law and wall tables are in
+# the layouts of siloflow.physics.contact and siloflow.geometry.silo).
 RADIUS, MASS, INV_MASS, INV_INERTIA = range(4)
-DT, GX, GY, GZ, SKIN, CELL, CYL_R, ORIFICE_R, OUTLET_Z, HAS_CYL, HAS_PLATE, CLAMP, DOMAIN_R = range(13)
-N_SCALARS = 13
+DT, GX, GY, GZ, SKIN, CELL, OUTLET_Z, CLAMP, DOMAIN_R, MODEL = range(10)
+N_SCALARS = 10
 # Grid (int64): cells along x, y, z and their number (the origin is the bounding box's low corner).
 NX, NY, NZ, N_CELLS = range(4)
 
@@ -88,37 +88,10 @@ def _stopped(flags, t):
 
 
 @_device
-def _pair(dx, dy, dz, d2, ri, rj, law, vi0, vi1, vi2, wi0, wi1, wi2, vj0, vj1, vj2, wj0, wj1, wj2,
-          xi0, xi1, xi2, spring_dt, clamp):
-    """As the CPU backend's: overlap, normal, arm of i and the contact_force tuple of a touching pair."""
-    d = math.sqrt(d2)
-    inv_d = 1.0 / d
-    nx = dx * inv_d
-    ny = dy * inv_d
-    nz = dz * inv_d
-    overlap = ri + rj - d
-    ax, ay, az, ux, uy, uz = contact_kinematics(nx, ny, nz, overlap, ri, rj, vi0, vi1, vi2, wi0, wi1, wi2,
-                                                vj0, vj1, vj2, wj0, wj1, wj2)
-    f = contact_force(nx, ny, nz, overlap, ux, uy, uz, xi0, xi1, xi2, law[K_N], law[GAMMA_N], law[K_T],
-                      law[GAMMA_T], law[MU], spring_dt, clamp)
-    return ax, ay, az, f
-
-
-@_device
 def _add_contact(fx, fy, fz, tx, ty, tz, ax, ay, az, f):
     """The running sums of force and torque plus one contact's F (f[0:3]) and a × F_t (f[3:6])."""
     return (fx + f[0], fy + f[1], fz + f[2], tx + (ay * f[5] - az * f[4]), ty + (az * f[3] - ax * f[5]),
             tz + (ax * f[4] - ay * f[3]))
-
-
-@_device
-def _wall_geometry(wall, x, y, z, r, scalars):
-    if wall == 0:
-        if scalars[HAS_CYL] != 0.0:
-            return cylinder_contact(x, y, z, r, scalars[CYL_R])
-    elif scalars[HAS_PLATE] != 0.0:
-        return plate_contact(x, y, z, r, scalars[ORIFICE_R])
-    return -1.0, 0.0, 0.0, 0.0
 
 
 # --------------------------------------------------------------------------- the step
@@ -171,13 +144,14 @@ def _kick_drift(pos, vel, omega, quat, force, torque, pos_ref, species, props, s
 
 @_kernel
 def _forces(pos, vel, omega, species, ids, force, torque, nbr, nbr_count, hist_partner, hist_xi, wall_xi, props,
-            pair_law, wall_law, scalars, n, update_history, t, flags):
+            pair_law, wall_law, walls, scalars, n, update_history, t, flags):
     """Force and torque on particle i from all its neighbours and walls, plus gravity; with
     ``update_history`` its springs advance by Δt in place (slot q = neighbour q)."""
     i = cuda.grid(1)
     if i >= n or _stopped(flags, t) or flags[NEED] == t:  # the host rebuilds first, then calls again
         return
     clamp = scalars[CLAMP] != 0.0
+    model = int(scalars[MODEL])
     spring_dt = scalars[DT] if update_history else 0.0
     si = species[i]
     ri = props[RADIUS, si]
@@ -212,24 +186,22 @@ def _forces(pos, vel, omega, species, ids, force, torque, nbr, nbr_count, hist_p
                 hist_xi[q, 1, i] = 0.0
                 hist_xi[q, 2, i] = 0.0
             continue
-        ax, ay, az, f = _pair(dx, dy, dz, d2, ri, rj, pair_law[si, sj], vi0, vi1, vi2, wi0, wi1, wi2,
-                              vel[0, j], vel[1, j], vel[2, j], omega[0, j], omega[1, j], omega[2, j],
-                              hist_xi[q, 0, i], hist_xi[q, 1, i], hist_xi[q, 2, i], spring_dt, clamp)
+        _, _, _, _, ax, ay, az, f = pair_contact(model, pair_law[si, sj], dx, dy, dz, d2, ri, rj, vi0, vi1, vi2,
+                                                 wi0, wi1, wi2, vel[0, j], vel[1, j], vel[2, j], omega[0, j],
+                                                 omega[1, j], omega[2, j], hist_xi[q, 0, i], hist_xi[q, 1, i],
+                                                 hist_xi[q, 2, i], spring_dt, clamp)
         fx, fy, fz, tx, ty, tz = _add_contact(fx, fy, fz, tx, ty, tz, ax, ay, az, f)
         if update_history:
             hist_partner[q, i] = ids[j]
             hist_xi[q, 0, i] = f[6]
             hist_xi[q, 1, i] = f[7]
             hist_xi[q, 2, i] = f[8]
-    for wall in range(2):
-        overlap, nx, ny, nz = _wall_geometry(wall, x0, x1, x2, ri, scalars)
+    for wall in range(wall_xi.shape[0]):
+        overlap, nx, ny, nz = wall_geometry(wall, x0, x1, x2, ri, walls)
         if overlap > 0.0:
-            ax, ay, az, ux, uy, uz = contact_kinematics(nx, ny, nz, overlap, ri, 0.0, vi0, vi1, vi2, wi0, wi1, wi2,
-                                                        0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-            law = wall_law[wall, si]
-            f = contact_force(nx, ny, nz, overlap, ux, uy, uz, wall_xi[wall, 0, i], wall_xi[wall, 1, i],
-                              wall_xi[wall, 2, i], law[K_N], law[GAMMA_N], law[K_T], law[GAMMA_T], law[MU],
-                              spring_dt, clamp)
+            ax, ay, az, f = wall_contact(model, wall_law[wall, si], overlap, nx, ny, nz, ri, vi0, vi1, vi2, wi0, wi1,
+                                         wi2, wall_xi[wall, 0, i], wall_xi[wall, 1, i], wall_xi[wall, 2, i],
+                                         spring_dt, clamp)
             fx, fy, fz, tx, ty, tz = _add_contact(fx, fy, fz, tx, ty, tz, ax, ay, az, f)
             if update_history:
                 wall_xi[wall, 0, i] = f[6]
@@ -272,6 +244,7 @@ def _reset(flags):
         flags[MOST] = 0
         flags[COUNT] = 0
         flags[FAULT] = NEVER
+        flags[WALL_COUNT] = 0
 
 
 # --------------------------------------------------------------------------- the rebuild
@@ -419,7 +392,7 @@ def _gather(order, pos, vel, omega, force, torque, quat, species, ids, cell_of, 
         spare_vec[2, d, k] = omega[d, src]
         spare_vec[3, d, k] = force[d, src]
         spare_vec[4, d, k] = torque[d, src]
-        for wall in range(2):
+        for wall in range(wall_xi.shape[0]):
             spare_wall[wall, d, k] = wall_xi[wall, d, src]
     for d in range(4):
         spare_quat[d, k] = quat[d, src]
@@ -447,7 +420,7 @@ def _put_back(spare_vec, spare_quat, spare_int, spare_wall, pos, vel, omega, for
         omega[d, k] = spare_vec[2, d, k]
         force[d, k] = spare_vec[3, d, k]
         torque[d, k] = spare_vec[4, d, k]
-        for wall in range(2):
+        for wall in range(wall_xi.shape[0]):
             wall_xi[wall, d, k] = spare_wall[wall, d, k]
     for d in range(4):
         quat[d, k] = spare_quat[d, k]
@@ -546,7 +519,7 @@ def _forget(ids, hist_partner, hist_xi, hist_count, wall_xi, forget, n):
         return
     own = forget[ids[i]] != 0
     if own:
-        for wall in range(2):
+        for wall in range(wall_xi.shape[0]):
             for d in range(3):
                 wall_xi[wall, d, i] = 0.0
     for h in range(hist_count[i]):
@@ -608,21 +581,101 @@ def _collect_springs(ids, hist_partner, hist_xi, hist_count, n, out_pairs, out_x
                     out_xi[d, k] = hist_xi[h, d, i]
 
 
+@_device
+def _half_step(i, vel, omega, force, torque, species, props, scalars, back):
+    """v_{n+½} and ω_{n+½} of particle i from the on-step values: v − back Δt F/m (back = ½)."""
+    s = species[i]
+    a = back * scalars[DT] * props[INV_MASS, s]
+    b = back * scalars[DT] * props[INV_INERTIA, s]
+    return (vel[0, i] - a * force[0, i], vel[1, i] - a * force[1, i], vel[2, i] - a * force[2, i],
+            omega[0, i] - b * torque[0, i], omega[1, i] - b * torque[1, i], omega[2, i] - b * torque[2, i])
+
+
+@_device
+def _contact_row(ids, force, point, overlap, spring, k, first, second, depth, f, s0, s1, s2, px, py, pz):
+    """Row k of a contact table (when the table has one: a counting pass has none)."""
+    if k >= ids.shape[0]:
+        return
+    ids[k, 0] = first
+    ids[k, 1] = second
+    overlap[k] = depth
+    for d in range(3):
+        force[k, d] = f[d]
+    spring[k, 0] = s0
+    spring[k, 1] = s1
+    spring[k, 2] = s2
+    point[k, 0] = px
+    point[k, 1] = py
+    point[k, 2] = pz
+
+
+@_kernel
+def _contacts(pos, vel, omega, force, torque, species, ids, nbr, nbr_count, hist_xi, wall_xi, props, pair_law,
+              wall_law, walls, scalars, n, back, pair_ids, pair_force, pair_point, pair_overlap, pair_spring,
+              wall_ids, wall_force, wall_point, wall_overlap, wall_spring, flags):
+    """One row of each contact at the last force evaluation (springs as stored, not advanced),
+    counted in COUNT and WALL_COUNT; rows past the tables' size are only counted."""
+    i = cuda.grid(1)
+    if i >= n:
+        return
+    model = int(scalars[MODEL])
+    clamp = scalars[CLAMP] != 0.0
+    si = species[i]
+    ri = props[RADIUS, si]
+    own = ids[i]
+    vi = _half_step(i, vel, omega, force, torque, species, props, scalars, back)
+    for q in range(nbr_count[i]):
+        j = nbr[q, i]
+        if ids[j] < own:  # each pair once, from the row of the lower id
+            continue
+        sj = species[j]
+        rj = props[RADIUS, sj]
+        dx = pos[0, i] - pos[0, j]
+        dy = pos[1, i] - pos[1, j]
+        dz = pos[2, i] - pos[2, j]
+        d2 = dx * dx + dy * dy + dz * dz
+        if d2 >= (ri + rj) * (ri + rj):
+            continue
+        vj = _half_step(j, vel, omega, force, torque, species, props, scalars, back)
+        overlap, _, _, _, ax, ay, az, f = pair_contact(model, pair_law[si, sj], dx, dy, dz, d2, ri, rj, vi[0], vi[1],
+                                                       vi[2], vi[3], vi[4], vi[5], vj[0], vj[1], vj[2], vj[3], vj[4],
+                                                       vj[5], hist_xi[q, 0, i], hist_xi[q, 1, i], hist_xi[q, 2, i],
+                                                       0.0, clamp)
+        _contact_row(pair_ids, pair_force, pair_point, pair_overlap, pair_spring, cuda.atomic.add(flags, COUNT, 1),
+                     own, ids[j], overlap, f, hist_xi[q, 0, i], hist_xi[q, 1, i], hist_xi[q, 2, i],
+                     pos[0, i] + ax, pos[1, i] + ay, pos[2, i] + az)
+    for wall in range(wall_xi.shape[0]):
+        overlap, nx, ny, nz = wall_geometry(wall, pos[0, i], pos[1, i], pos[2, i], ri, walls)
+        if overlap <= 0.0:
+            continue
+        ax, ay, az, f = wall_contact(model, wall_law[wall, si], overlap, nx, ny, nz, ri, vi[0], vi[1], vi[2], vi[3],
+                                     vi[4], vi[5], wall_xi[wall, 0, i], wall_xi[wall, 1, i], wall_xi[wall, 2, i],
+                                     0.0, clamp)
+        _contact_row(wall_ids, wall_force, wall_point, wall_overlap, wall_spring,
+                     cuda.atomic.add(flags, WALL_COUNT, 1), own, wall, overlap, f, wall_xi[wall, 0, i],
+                     wall_xi[wall, 1, i], wall_xi[wall, 2, i], pos[0, i] + ax, pos[1, i] + ay, pos[2, i] + az)
+
+
 # --------------------------------------------------------------------------- the host side
 def _blocks(n: int, threads: int = THREADS) -> int:
     return max(1, (int(n) + threads - 1) // threads)
 
 
-class GpuState:
-    """The engine's state on the GPU and the host calls that drive it.
+class GpuBackend:
+    """The engine's state on the GPU and the host calls that drive it (see
+    :class:`siloflow.engine.backend.Backend`).
 
     Made from the host state (particle arrays in any slot order, first n rows) and the springs as
     a list of pairs; the list is built on the device at once. Slot order, neighbour rows and the
-    history live on the device only; :meth:`download` and :meth:`springs` bring back what a
-    reader needs.
+    history live on the device only; :meth:`read`, :meth:`springs` and :meth:`contacts` bring
+    back what a reader needs (an array read twice without a change in between is fetched once).
     """
 
+    uses_threads = False  # one GPU thread per particle: the CPU thread count plays no part
+
     def __init__(self, host, n: int, params, pairs: np.ndarray, springs: np.ndarray, neighbour_capacity: int):
+        neighbour_capacity = 2 * int(neighbour_capacity)  # a full list: both directions of each pair
+        self._fetched = {}
         cap = host.pos.shape[0]
         self.capacity = cap
         self.n = int(n)
@@ -651,29 +704,29 @@ class GpuState:
         self.spare_vec = cuda.device_array((5, 3, cap), np.float64)
         self.spare_quat = cuda.device_array((4, cap), np.float64)
         self.spare_int = cuda.device_array((4, cap), np.int32)
-        self.spare_wall = cuda.device_array((2, 3, cap), np.float64)
+        self.spare_wall = cuda.device_array(self.wall_xi.shape, np.float64)
         self.nbr_count = cuda.to_device(np.zeros(cap, np.int32))
         partner, xi, count = _packed_rows(host.ids[: self.n], self.n, cap, pairs, springs)
         self._allocate_rows(max(int(neighbour_capacity), partner.shape[0]))
         self._load_rows(partner, xi, count)
-        self.rebuild()
+        self.start_attempts = self.rebuild()
 
     # ---------------------------------------------------------------- set-up
     def _upload_params(self, params):
         self.props = cuda.to_device(np.stack([params.radius, params.mass, params.inv_mass, params.inv_inertia]))
         self.pair_law = cuda.to_device(params.pair_law)
         self.wall_law = cuda.to_device(params.wall_law)
-        self.set_walls(params)
+        self.set_params(params)
 
-    def set_walls(self, params):
-        """The scalar parameters (Δt, gravity, skin, walls): uploaded when the walls change."""
+    def set_params(self, params):
+        """The scalar parameters (Δt, gravity, skin, model) and the walls: uploaded when the walls
+        change (the species and law tables stay as they were made)."""
         scalars = np.zeros(N_SCALARS)
-        scalars[[DT, GX, GY, GZ, SKIN, CELL, CYL_R, ORIFICE_R, OUTLET_Z]] = (
-            params.dt, params.gx, params.gy, params.gz, params.skin, params.cell_size, params.cylinder_radius,
-            params.orifice_radius, params.outlet_z)
-        scalars[[HAS_CYL, HAS_PLATE, CLAMP]] = params.has_cylinder, params.has_plate, params.clamp_normal
-        scalars[DOMAIN_R] = params.domain_radius
+        scalars[[DT, GX, GY, GZ, SKIN, CELL, OUTLET_Z, CLAMP, DOMAIN_R, MODEL]] = (
+            params.dt, params.gx, params.gy, params.gz, params.skin, params.cell_size, params.outlet_z,
+            params.clamp_normal, params.domain_radius, params.model)
         self.scalars = cuda.to_device(scalars)
+        self.walls = cuda.to_device(np.ascontiguousarray(params.walls, dtype=np.float64))
         self.outlet_z = float(params.outlet_z)
 
     def _allocate_rows(self, slots: int):
@@ -698,6 +751,11 @@ class GpuState:
     @property
     def neighbour_capacity(self) -> int:
         return self.nbr.shape[0]
+
+    @property
+    def half_list_capacity(self) -> int:
+        """The capacity as the CPU's half list counts it (neighbours of higher id)."""
+        return -(-self.neighbour_capacity // 2)
 
     @property
     def memory_bytes(self) -> int:
@@ -735,16 +793,19 @@ class GpuState:
     def _forces_kernel(self, t: int, update_history: bool):
         _forces[_blocks(self.n), THREADS](self.pos, self.vel, self.omega, self.species, self.ids, self.force,
                                           self.torque, self.nbr, self.nbr_count, self.hist_partner, self.hist_xi,
-                                          self.wall_xi, self.props, self.pair_law, self.wall_law, self.scalars,
-                                          self.n, update_history, t, self.flags)
+                                          self.wall_xi, self.props, self.pair_law, self.wall_law, self.walls,
+                                          self.scalars, self.n, update_history, t, self.flags)
 
     def _close_kernel(self, t: int, final: bool):
         _close[_blocks(self.n), THREADS](self.vel, self.omega, self.force, self.torque, self.species, self.props,
                                          self.scalars, self.n, t, final, self.flags)
 
-    def rebuild(self, n_live: int | None = None) -> int:
+    def rebuild(self, by_id: bool = False, n_live: int | None = None) -> int:
         """Sort and rebuild now (growing the rows until every particle's neighbours fit); with
-        ``n_live`` < n the particles flagged in ``flag_of_id`` are dropped. Returns the attempts."""
+        ``n_live`` < n the particles flagged in ``flag_of_id`` are dropped. Returns the attempts.
+        The sort (by cell, then id) depends on the positions and ids only, so ``by_id`` changes
+        nothing."""
+        self._fetched.clear()
         n_live = self.n if n_live is None else int(n_live)
         attempts = 0
         while True:
@@ -766,18 +827,20 @@ class GpuState:
         self.hist_xi[:old].copy_to_device(xi)
         self.hist_count.copy_to_device(count)
 
-    def compute_forces(self, update_history: bool):
+    def compute_forces(self, update_history: bool, threads: int = 0):
+        self._fetched.clear()
         _reset[1, 1](self.flags)
         self._forces_kernel(self._next_step(), update_history)
 
     def half_kick(self):
         self._close_kernel(-1, True)
 
-    def advance(self, n_steps: int, batch: int = 16) -> tuple[int, int, int]:
-        """Up to ``n_steps`` steps, as :func:`siloflow.engine.cpu.advance`: (status, steps done,
-        rebuild attempts). Steps are launched ``batch`` at a time; after each batch the host reads
-        the flags, and a batch stopped by a due rebuild is resumed after it (never returns
-        NEIGHBOUR_OVERFLOW: the rebuild grows the rows itself)."""
+    def advance(self, n_steps: int, threads: int = 0, batch: int = 16) -> tuple[int, int, int]:
+        """Up to ``n_steps`` steps: (status, steps done, rebuild attempts). Steps are launched
+        ``batch`` at a time; after each batch the host reads the flags, and a batch stopped by a
+        due rebuild is resumed after it (never returns NEIGHBOUR_OVERFLOW: the rebuild grows the
+        rows itself)."""
+        self._fetched.clear()
         done = 0
         rebuilds = 0
         half_kicks = 1
@@ -846,6 +909,7 @@ class GpuState:
 
     def set_species(self, ids: np.ndarray, species: np.ndarray):
         """New species for these ids (the caller rebuilds the list)."""
+        self._fetched.clear()
         m = len(ids)
         _set_species[_blocks(m), THREADS](self._ids_on_device(ids), cuda.to_device(species.astype(np.int32)),
                                           self.slot_of, self.species, m)
@@ -858,16 +922,30 @@ class GpuState:
         count = int(self._flags()[COUNT])
         return np.sort(self.below.copy_to_host()[:count])
 
-    def download(self, host, names):
-        """The named particle arrays (host field names: "pos", "species", …, "ids") into the
-        first n rows of the host state, in the device's slot order; "ids" also sets slot_of."""
-        n = self.n
-        for name in names:
+    def read(self, name: str) -> np.ndarray:
+        """Particle array ``name`` (a host field name: "pos", "species", …, "ids"), first n rows in
+        the device's slot order and the host layout (particles first)."""
+        if name not in self._fetched:
             value = getattr(self, name).copy_to_host()
-            getattr(host, name)[:n] = np.moveaxis(value, -1, 0)[:n] if value.ndim > 1 else value[:n]
-        if "ids" in names:
-            host.slot_of[:] = -1
-            host.slot_of[host.ids[:n]] = np.arange(n, dtype=np.int32)
+            self._fetched[name] = np.moveaxis(value, -1, 0)[: self.n] if value.ndim > 1 else value[: self.n]
+        return self._fetched[name]
+
+    def contacts(self, back: float) -> tuple[np.ndarray, ...]:
+        """The contact tables (unsorted), each pair from the row of its lower id: a counting pass,
+        then a pass that fills arrays of that size."""
+        sizes = (0, 0)
+        for _ in range(2):
+            tables = [cuda.device_array((rows, width) if width else rows, dtype)
+                      for rows in sizes for width, dtype in ((2, np.int64), (3, np.float64), (3, np.float64),
+                                                             (0, np.float64), (3, np.float64))]
+            _reset[1, 1](self.flags)
+            _contacts[_blocks(self.n), THREADS](self.pos, self.vel, self.omega, self.force, self.torque, self.species,
+                                                self.ids, self.nbr, self.nbr_count, self.hist_xi, self.wall_xi,
+                                                self.props, self.pair_law, self.wall_law, self.walls, self.scalars,
+                                                self.n, back, *tables, self.flags)
+            flags = self._flags()
+            sizes = (int(flags[COUNT]), int(flags[WALL_COUNT]))
+        return tuple(t.copy_to_host() for t in tables)
 
     def springs(self) -> tuple[np.ndarray, np.ndarray]:
         """Every stored spring once: (M, 2) ids (i < j, sorted) and (M, 3) ξ as i sees it."""

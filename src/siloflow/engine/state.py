@@ -15,7 +15,7 @@ from typing import NamedTuple
 import numba
 import numpy as np
 
-N_WALLS = 2
+from ..geometry.silo import N_WALLS
 
 
 class Arrays(NamedTuple):
@@ -38,7 +38,7 @@ class Arrays(NamedTuple):
     hist_partner: np.ndarray  # (cap, nbr_cap) int32 partner id (higher than the row's id), -1: no spring
     hist_xi: np.ndarray       # (cap, nbr_cap, 3) tangential spring ξ as the lower id sees it (m), 0 if none
     hist_count: np.ndarray    # (cap,) int32 slots in use (= nbr_count once aligned)
-    wall_xi: np.ndarray       # (cap, N_WALLS, 3) tangential spring with each wall (m)
+    wall_xi: np.ndarray       # (cap, walls in use, 3) tangential spring with each wall (m)
     # neighbour list (half: each pair once, in the row of the lower id), sorted slots
     nbr: np.ndarray          # (cap, nbr_cap) int32
     nbr_count: np.ndarray    # (cap,) int32
@@ -52,13 +52,19 @@ class Arrays(NamedTuple):
 
 
 class Params(NamedTuple):
-    """Everything constant between events: species and contact tables, walls, Δt, skin."""
+    """Everything constant between events: species and contact tables, walls, Δt, skin (the host's
+    description, which each backend lays out for its device)."""
     radius: np.ndarray       # (S,) m
     mass: np.ndarray         # (S,) kg
     inv_mass: np.ndarray     # (S,) 1/kg
     inv_inertia: np.ndarray  # (S,) 1/(kg m^2)
-    pair_law: np.ndarray     # (S, S, 5): k_n (N/m), γ_n (kg/s), k_t, γ_t, μ
-    wall_law: np.ndarray     # (N_WALLS, S, 5): the same per wall and species
+    model: int               # contact model id (siloflow.physics.contact)
+    pair_law: np.ndarray     # (S, S, LAW_COLUMNS): the law rows (siloflow.physics.contact.law_at)
+    wall_law: np.ndarray     # (N_WALLS, S, LAW_COLUMNS): the same per wall and species
+    walls: np.ndarray        # (WALL_PARAMETERS,): the walls (siloflow.geometry.silo.Silo.parameters)
+    wall_ids: tuple          # (0, 1, …, Silo.walls_in_use − 1): the ids that can be touched. A tuple, so
+                             # that its length is part of the kernels' types: each count compiles
+                             # its own version, with the wall loop unrolled
     gx: float
     gy: float
     gz: float
@@ -66,16 +72,13 @@ class Params(NamedTuple):
     skin: float
     cell_size: float         # ≥ 2 r_max + skin
     clamp_normal: bool
-    has_cylinder: bool
-    cylinder_radius: float
-    has_plate: bool
-    orifice_radius: float    # 0 while closed
     outlet_z: float
     domain_radius: float     # a centre farther from the axis has gone through the cylinder (inf: no check)
 
 
-def allocate(capacity: int, n_ids: int, nbr_cap: int) -> Arrays:
-    """Allocate every array of the state (nothing is allocated later, except on growth)."""
+def allocate(capacity: int, n_ids: int, nbr_cap: int, n_walls: int = N_WALLS) -> Arrays:
+    """Allocate every array of the state (nothing is allocated later, except on growth); a spring
+    slot for each of the walls 0 … n_walls − 1 (Silo.walls_in_use)."""
     threads = numba.config.NUMBA_NUM_THREADS
     f = np.float64
     i32 = np.int32
@@ -88,7 +91,7 @@ def allocate(capacity: int, n_ids: int, nbr_cap: int) -> Arrays:
         scratch_i=np.zeros(capacity, i32),
         slot_of=np.full(n_ids, -1, i32),
         hist_partner=np.full((capacity, nbr_cap), -1, i32), hist_xi=np.zeros((capacity, nbr_cap, 3), f),
-        hist_count=np.zeros(capacity, i32), wall_xi=np.zeros((capacity, N_WALLS, 3), f),
+        hist_count=np.zeros(capacity, i32), wall_xi=np.zeros((capacity, n_walls, 3), f),
         nbr=np.zeros((capacity, nbr_cap), i32), nbr_count=np.zeros(capacity, i32),
         cell_start=np.zeros(max_cells + 1, i32), cell_fill=np.zeros(max_cells, i32), layers=np.zeros(2, np.int64),
         **thread_buffers(threads, nbr_cap),

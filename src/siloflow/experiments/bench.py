@@ -44,6 +44,7 @@ DISCHARGE_START = 0.2        # s between opening the orifice and the discharge b
 SIZES = (20_000, 100_000)
 PHASES = ("settled bed", "discharge")
 BLOCK = 20_000               # larger beds are stacks of the settled BLOCK-particle bed
+HOPPER_DISCHARGE = 0.25      # s between opening the hopper's orifice and its bed
 
 
 @dataclass(frozen=True, eq=False)
@@ -156,7 +157,7 @@ def settle(engine: Engine, max_time: float, ratio_wanted: float = 1e-4, log=None
 def _cached(path: Path, stamp: np.ndarray) -> dict | None:
     if path.exists():
         data = dict(np.load(path))
-        if data["stamp"].shape == stamp.shape and np.allclose(data["stamp"], stamp):
+        if "stamp" in data and data["stamp"].shape == stamp.shape and np.allclose(data["stamp"], stamp):
             return data
     return None
 
@@ -233,6 +234,38 @@ def discharging_bed(n: int, cache: Path | None = None, seed: int = 1, threads: i
         if log:
             log(f"discharging N={n} for {DISCHARGE_START} s (once; cached in {path.parent})")
         engine.run(DISCHARGE_START)
+        data = dict(positions=engine.positions, radii=engine.radii, velocities=engine.velocities,
+                    angular_velocities=engine.angular_velocities, stamp=stamp)
+        _store(path, **data)
+    return Bed(data["positions"], data["radii"], True, data["velocities"], data["angular_velocities"])
+
+
+def hopper_problem() -> BenchProblem:
+    """The benchmark's species and silo with a hopper of half-angle 30° and Hertz–Mindlin
+    (Y = 120 MPa, ν = 0.3, e = 0.88, μ = 0.5 for pairs and walls), Δt = 1e-5 s (t_c/84 at V_c):
+    the problem siloflow and LIGGGHTS's `hertz` run side by side (:func:`hopper_bed`)."""
+    flat = BenchProblem.standard()
+    r_b = flat.big_radius
+    material = Material(contact_model="hertz_mindlin", youngs_modulus=1.2e8, poisson_ratio=0.3, restitution=0.88,
+                        friction=0.5)
+    walls = dataclasses.replace(flat.walls, hopper_half_angle=30.0)
+    return BenchProblem(flat.species, material, walls, TIME_STEP)
+
+
+def hopper_bed(n: int, cache: Path | None = None, seed: int = 1, log=None) -> Bed:
+    """The settled benchmark bed lifted above the hopper, settled in it with the orifice closed
+    (E_kin/E_pot < 1e-4, at most 1 s), then discharged for HOPPER_DISCHARGE s (particles are
+    leaving), with its velocities. Made once and cached."""
+    problem = hopper_problem()
+    cache = Path(cache) if cache is not None else default_cache()
+    path = cache / "bench" / f"hopper-{n}-seed{seed}.npz"
+    stamp = _stamp(seed, HOPPER_DISCHARGE, problem.material.youngs_modulus, problem.walls.hopper_half_angle)
+    if (data := _cached(path, stamp)) is None:
+        flat = settled_bed(n, cache, seed, log=log)
+        engine = problem.engine(Bed(flat.positions + [0.0, 0.0, problem.walls.hopper_height], flat.radii))
+        settle(engine, 1.0, log=log)
+        engine.open_orifice()
+        engine.run(HOPPER_DISCHARGE)
         data = dict(positions=engine.positions, radii=engine.radii, velocities=engine.velocities,
                     angular_velocities=engine.angular_velocities, stamp=stamp)
         _store(path, **data)

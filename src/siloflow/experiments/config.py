@@ -54,14 +54,18 @@ class ParticlesConfig(_Section):
 
 class MaterialConfig(_Section):
     """Contact-law constants (SPEC §2); see :class:`siloflow.Material`."""
+    contact_model: Literal["linear", "hertz_mindlin"] = Field(
+        "linear", description="the paper's linear spring-dashpot, or Hertz–Mindlin (docs/engine.md)")
     youngs_modulus: float = Field(120e9, gt=0, description="Y (Pa)")
+    poisson_ratio: float = Field(0.3, gt=-1, lt=0.5, description="ν (Hertz–Mindlin only)")
     restitution: float = Field(0.88, gt=0, le=1)
     friction: float = Field(0.5, ge=0)
     wall_friction: float | None = Field(None, ge=0, description="default: friction")
     impact_velocity: float = Field(2.77, gt=0, description="V_c (m/s)")
-    normal_stiffness: float | None = Field(None, gt=0, description="one k_n (N/m) for all contacts instead of Hertz")
-    tangential_ratio: float = Field(2.0 / 7.0, ge=0)
-    tangential_damping_ratio: float = Field(0.1, ge=0)
+    normal_stiffness: float | None = Field(None, gt=0, description="one k_n (N/m) for all contacts instead of Hertz "
+                                                                   "(linear only)")
+    tangential_ratio: float = Field(2.0 / 7.0, ge=0, description="k_t / k_n (linear only)")
+    tangential_damping_ratio: float = Field(0.1, ge=0, description="γ_t / γ_n (linear only)")
     clamp_normal: bool = False
 
     def material(self) -> Material:
@@ -69,15 +73,18 @@ class MaterialConfig(_Section):
 
 
 class SiloConfig(_Section):
-    """Cylinder of radius R_c, bottom plate at z = 0 with an orifice of radius R (SPEC §4)."""
+    """Cylinder of radius R_c, bottom plate at z = 0 with an orifice of radius R (SPEC §4), or a
+    conical hopper from the cylinder down to the orifice."""
     cylinder_radius: float = Field(64 * R_B, gt=0, description="R_c (m)")
     orifice_radius: float = Field(12 * R_B, gt=0, description="R (m)")
     outlet_depth: float = Field(10 * R_B, gt=0, description="particles leave below z = -outlet_depth (m)")
     height: float | None = Field(None, gt=0, description="cylinder height (m); default unbounded")
+    hopper_half_angle: float = Field(0.0, ge=0, lt=90, description="θ (degrees from the vertical) of a conical "
+                                                                   "hopper; 0: the flat bottom")
 
     def silo(self) -> Silo:
         return Silo(cylinder_radius=self.cylinder_radius, orifice_radius=self.orifice_radius,
-                    orifice_open=False, outlet_z=-self.outlet_depth)
+                    orifice_open=False, outlet_z=-self.outlet_depth, hopper_half_angle=self.hopper_half_angle)
 
 
 class ProtocolConfig(_Section):
@@ -148,6 +155,7 @@ class Config(_Section):
             raise ValueError(f"silo.orifice_radius = {s.orifice_radius!r} m must be smaller than "
                              f"silo.cylinder_radius = {s.cylinder_radius!r} m")
         height = gas_height(p.count, r_gas, s.cylinder_radius, self.protocol.gas_solid_fraction)
+        height += s.silo().hopper_height  # the gas starts above the hopper
         if s.height is not None and height > s.height:
             raise ValueError(f"particles.count = {p.count} cannot fit: the gas needs {height:.3g} m, "
                              f"silo.height = {s.height!r} m")

@@ -10,8 +10,9 @@ from .config import GAS_GAP, MAX_GAS_SOLID_FRACTION, gas_layer
 
 
 def granular_gas(count: int, radius: float, cylinder_radius: float, solid_fraction: float, speed: float,
-                 rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-    """``count`` non-overlapping spheres of ``radius`` at random in the cylinder, above z = 0.
+                 rng: np.random.Generator, floor: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """``count`` non-overlapping spheres of ``radius`` at random in the cylinder, above z = ``floor``
+    (the plate, or the top of a hopper).
 
     Sites of a cubic lattice of spacing a = 2 r (1 + g), g = GAS_GAP, filled at random with
     probability φ / φ_lattice (φ_lattice = (4/3 π r³)/a³, every site filled) from the bottom up;
@@ -31,7 +32,7 @@ def granular_gas(count: int, radius: float, cylinder_radius: float, solid_fracti
     sites = layers * len(layer)
     chosen = np.sort(rng.choice(sites, size=count, replace=False))
     level, site = np.divmod(chosen, len(layer))
-    z0 = radius * (1 + GAS_GAP)
+    z0 = floor + radius * (1 + GAS_GAP)
     positions = np.column_stack([layer[site], z0 + spacing * level])
     positions += rng.uniform(-1.0, 1.0, positions.shape) * (0.999 * GAS_GAP * radius)
     velocities = rng.normal(0.0, speed, positions.shape) if speed > 0 else np.zeros_like(positions)

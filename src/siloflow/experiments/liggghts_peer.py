@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .bench import Bed, BenchProblem
+from .bench import Bed, BenchProblem, hopper_bed, hopper_problem
 from .silo import RunError
 
 ORIFICE_SEGMENTS = 96
@@ -239,3 +239,119 @@ def run_liggghts(beds: dict[str, Bed], steps: int, directory: Path, ranks: int =
             raise RunError(f"LIGGGHTS log {log}: no timed run of phase {phase!r} found")
         rows.append(dict(measured[0], n=bed.n))
     return rows
+
+
+# ---------------------------------------------------------------------------- a hopper with Hertz–Mindlin
+def _triangle(a, b, c, towards) -> str:
+    """One STL facet, its vertices ordered so that its normal points to the side of ``towards``."""
+    a, b, c = (np.asarray(p, dtype=float) for p in (a, b, c))
+    normal = np.cross(b - a, c - a)
+    if normal @ (np.asarray(towards, dtype=float) - a) < 0:
+        b, c, normal = c, b, -normal
+    normal = normal / np.linalg.norm(normal)
+    v = lambda p: " ".join(f"{x:.12g}" for x in p)  # noqa: E731
+    return f"facet normal {v(normal)}\nouter loop\nvertex {v(a)}\nvertex {v(b)}\nvertex {v(c)}\nendloop\nendfacet\n"
+
+
+def hopper_stl(silo, top: float, segments: int = 360) -> str:
+    """ASCII STL of a hopper silo's wall, normals inward: the cone from the orifice rim (R, z = 0)
+    to the cylinder (R_c, z = H) and the cylinder from H up to ``top``, each a ring of
+    ``segments`` quadrilaterals (vertices on the circles; the polygon's flat sides lie inside
+    the circle by at most R (1 − cos(π/segments)))."""
+    rings = [(silo.orifice_radius, 0.0), (silo.cylinder_radius, silo.hopper_height), (silo.cylinder_radius, top)]
+    out = ["solid hopper\n"]
+    for (r0, z0), (r1, z1) in zip(rings, rings[1:]):
+        for k in range(segments):
+            t0, t1 = 2 * math.pi * k / segments, 2 * math.pi * (k + 1) / segments
+            p = [(r * math.cos(t), r * math.sin(t), z) for r, z in ((r0, z0), (r1, z1)) for t in (t0, t1)]
+            axis = (0.0, 0.0, 0.5 * (z0 + z1))
+            out.append(_triangle(p[0], p[1], p[3], axis))
+            out.append(_triangle(p[0], p[3], p[2], axis))
+    out.append("endsolid hopper\n")
+    return "".join(out)
+
+
+def hertz_input_script(material, silo, dt: float, skin: float, steps: int, n_types: int) -> str:
+    """A LIGGGHTS input: ``pair_style gran model hertz tangential history`` from the material
+    (Y, ν per atom type; e, μ per pair; the walls, type ``n_types``, of the same material, with
+    ``material.wall_friction``), the hopper as the mesh ``hopper.stl``, ``steps`` steps, then the
+    ids and velocities of the particles still in the box written to ``final.dump``."""
+    wall_mu = material.friction if material.wall_friction is None else material.wall_friction
+    mu = np.full((n_types, n_types), material.friction)
+    mu[-1, :] = mu[:, -1] = wall_mu
+    per_type = lambda value: " ".join([f"{value:.12g}"] * n_types)  # noqa: E731
+    model = "model hertz tangential history"
+    lines = [
+        "# siloflow's Hertz–Mindlin hopper, for LIGGGHTS 3.8",
+        "units si", "atom_style granular", "atom_modify map array", "boundary f f f", "newton off",
+        "communicate single vel yes", "processors * * 1",
+        "read_data bed.data",
+        f"neighbor {skin:.9g} bin", "neigh_modify delay 0",
+        f"fix m1 all property/global youngsModulus peratomtype {per_type(material.youngs_modulus)}",
+        f"fix m2 all property/global poissonsRatio peratomtype {per_type(material.poisson_ratio)}",
+        f"fix m3 all property/global coefficientRestitution peratomtypepair {n_types} "
+        + " ".join([f"{material.restitution:.12g}"] * n_types**2),
+        _matrix("coefficientFriction", mu),
+        f"pair_style gran {model}", "pair_coeff * *",
+        f"timestep {dt:.9g}",
+        "fix gravity all gravity 10.0 vector 0.0 0.0 -1.0",
+        f"fix hopper_mesh all mesh/surface file hopper.stl type {n_types} curvature_tolerant yes",
+        f"fix walls all wall/gran {model} mesh n_meshes 1 meshes hopper_mesh",
+        "fix integrate all nve/sphere",
+        "compute rke all erotate/sphere",
+        "thermo_style custom step atoms ke c_rke", f"thermo {max(steps // 10, 1)}",
+        "thermo_modify lost ignore norm no",
+        "print 'siloflow-phase hopper'", f"run {steps}",
+        "write_dump all custom final.dump id x y z vx vy vz",
+    ]
+    return "\n".join(lines) + "\n"
+
+
+def _hopper_liggghts(problem: BenchProblem, bed: Bed, steps: int, folder: Path, ranks: int) -> dict:
+    """LIGGGHTS's side of :func:`compare_hopper`, run in ``folder``."""
+    exe, mpirun = find_liggghts()
+    folder.mkdir(parents=True, exist_ok=True)
+    top = float(bed.positions[:, 2].max()) + 20 * problem.big_radius
+    write_data(folder / "bed.data", bed, problem, top)
+    (folder / "hopper.stl").write_text(hopper_stl(problem.walls, top))
+    (folder / "in.hopper").write_text(hertz_input_script(problem.material, problem.walls, problem.dt, problem.skin,
+                                                         steps, problem.species.count + 1))
+    env = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1", OMP_NUM_THREADS="1")
+    with open(folder / "screen.txt", "w") as screen:
+        result = subprocess.run([mpirun, "-np", str(ranks), exe, "-in", "in.hopper", "-log", "log.hopper"],
+                                cwd=folder, env=env, stdout=screen, stderr=subprocess.STDOUT)
+    text = (folder / "log.hopper").read_text() if (folder / "log.hopper").exists() else ""
+    if result.returncode != 0 or "ERROR" in text or not (folder / "final.dump").exists():
+        error = next((line for line in text.splitlines() if "ERROR" in line), f"exit status {result.returncode}")
+        raise RunError(f"LIGGGHTS failed in {folder}: {error.strip()}")
+    row = parse_log(text, bed.n)[0]
+    dump = (folder / "final.dump").read_text().splitlines()
+    start = next(k for k, line in enumerate(dump) if line.startswith("ITEM: ATOMS")) + 1
+    atoms = np.array([[float(x) for x in line.split()] for line in dump[start:]]).reshape(-1, 7)
+    present = set((atoms[:, 0].astype(int) - 1).tolist())
+    below = set((atoms[atoms[:, 3] < problem.outlet_z, 0].astype(int) - 1).tolist())
+    return dict(kinetic=row["kinetic_energy"], left=sorted((set(range(bed.n)) - present) | below), psps=row["psps"])
+
+
+def compare_hopper(n: int, steps: int, directory: Path, cache: Path | None = None, ranks: int = 2,
+                   log=None) -> dict:
+    """Hertz–Mindlin in the hopper (:func:`siloflow.experiments.bench.hopper_problem`): ``steps``
+    steps from the same discharging bed (:func:`~siloflow.experiments.bench.hopper_bed`, no contact
+    history) in siloflow (its analytic cone) and in LIGGGHTS (``model hertz tangential history``,
+    the cone and cylinder one STL mesh, in ``directory``). Returns both kinetic energies
+    (translational + rotational, J) and the ids that left (siloflow: below the outlet; LIGGGHTS:
+    lost from the box, or in it below the outlet)."""
+    problem = hopper_problem()
+    bed = hopper_bed(n, cache, log=log)
+    engine = problem.engine(bed)
+    left = []
+
+    def leave(engine, ids):
+        left.extend(ids.tolist())
+        engine.remove(ids)
+
+    engine.step(steps, on_outlet=leave)
+    energy = engine.energy()
+    theirs = _hopper_liggghts(problem, bed, steps, Path(directory), ranks)
+    return dict(n=bed.n, steps=steps, kinetic_siloflow=energy["kinetic_translational"] + energy["kinetic_rotational"],
+                kinetic_liggghts=theirs["kinetic"], left_siloflow=sorted(left), left_liggghts=theirs["left"])

@@ -382,7 +382,8 @@ class SiloRun:
     def _gas(self) -> None:
         c = self.config
         positions, velocities = granular_gas(c.particles.count, c.gas_radius, c.silo.cylinder_radius,
-                                             c.protocol.gas_solid_fraction, c.protocol.gas_speed, self.rng)
+                                             c.protocol.gas_solid_fraction, c.protocol.gas_speed, self.rng,
+                                             floor=c.silo.silo().hopper_height)
         species = np.full(c.particles.count, self.species.index_of([c.gas_radius])[0])
         self.engine = Engine(positions, species=species, species_table=self.species,
                              material=c.material.material(), walls=c.silo.silo(), velocities=velocities,
@@ -676,7 +677,12 @@ def _check_config(where: str, config: Config, record: dict, files: RunDirectory)
         if resolved is not None and resolved != json.loads(json.dumps(config.resolved())):
             raise RunError(f"{where}: config.toml does not give the run's resolved.json; {advice}")
         return
-    changed = _differences(record["config"], _comparable(config))
+    recorded = record["config"]
+    try:  # keys added to the config since the checkpoint was written take their defaults
+        recorded = _comparable(config_from_dict(dict(recorded, preset=None), "the checkpoint's config"))
+    except ConfigError:
+        pass
+    changed = _differences(recorded, _comparable(config))
     if changed:
         keys = ", ".join(f"{key} {was!r} → {now!r}" for key, was, now in changed[:4])
         more = f" and {len(changed) - 4} more" if len(changed) > 4 else ""

@@ -37,7 +37,8 @@ CONTACT_FIELDS = {
 }
 CONTACT_DOC = {
     "contacts": "particle pairs (id_i < id_j); force acts on i (j feels -force); spring is i's tangential spring",
-    "wall_contacts": "pair = (particle id, wall id: 0 cylinder, 1 bottom plate); force acts on the particle",
+    "wall_contacts": ("pair = (particle id, wall id: 0 cylinder, 1 bottom plate or lid, 2 cone); force acts on "
+                      "the particle"),
 }
 
 

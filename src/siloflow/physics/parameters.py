@@ -11,31 +11,35 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..geometry.silo import N_WALLS
+from .contact import CONTACT_MODELS, HERTZ_MINDLIN
 from .species import SpeciesTable
-
-#: Wall ids, the index of each wall in the species×wall tables and in the wall contact list.
-CYLINDER_WALL = 0
-PLATE_WALL = 1
-WALL_NAMES = ("cylinder", "plate")
 
 
 @dataclass(frozen=True)
 class Material:
     """Material and contact-law constants (SI units; defaults are the paper's, SPEC §2).
 
-    youngs_modulus      Y (Pa) of the linearised Hertz stiffness.
+    contact_model       "linear" (the paper's spring-dashpot, SPEC §2) or "hertz_mindlin"
+                        (:func:`hertz_mindlin_law`).
+    youngs_modulus      Y (Pa): of the linearised Hertz stiffness (linear), or of the particles
+                        (Hertz–Mindlin; the walls are of the same material).
+    poisson_ratio       ν, Hertz–Mindlin only: E* = Y / (2 (1 − ν²)), G* = Y / (4 (2 − ν)(1 + ν)).
     restitution         e_n, the normal coefficient of restitution of a head-on impact.
     friction            μ, particle–particle Coulomb coefficient.
     wall_friction       μ for particle–wall contacts; None means the same as ``friction``.
     impact_velocity     V_c (m/s), the impact speed at which the linear spring gives the Hertz
-                        maximum overlap.
-    normal_stiffness    if set, one k_n (N/m) for every pair and wall instead of the Hertz rule.
-    tangential_ratio    k_t / k_n (2/7).
-    tangential_damping_ratio  γ_t / γ_n (0.1).
+                        maximum overlap; for Hertz–Mindlin the speed whose Hertzian contact time
+                        sets Δt.
+    normal_stiffness    linear only: one k_n (N/m) for every pair and wall instead of the Hertz rule.
+    tangential_ratio    linear only: k_t / k_n (2/7).
+    tangential_damping_ratio  linear only: γ_t / γ_n (0.1).
     clamp_normal        clamp the normal force at zero (no attraction before separation).
     """
 
+    contact_model: str = "linear"
     youngs_modulus: float = 120e9
+    poisson_ratio: float = 0.3
     restitution: float = 0.88
     friction: float = 0.5
     wall_friction: float | None = None
@@ -46,6 +50,14 @@ class Material:
     clamp_normal: bool = False
 
     def __post_init__(self):
+        if self.contact_model not in CONTACT_MODELS:
+            raise ValueError(f"material: contact_model = {self.contact_model!r} must be one of "
+                             f"{', '.join(map(repr, CONTACT_MODELS))}")
+        if not (math.isfinite(self.poisson_ratio) and -1 < self.poisson_ratio < 0.5):
+            raise ValueError(f"material: poisson_ratio = {self.poisson_ratio!r} must be in (-1, 0.5)")
+        if self.contact_model != "linear" and self.normal_stiffness is not None:
+            raise ValueError(f"material: normal_stiffness = {self.normal_stiffness!r} sets a linear spring; "
+                             f"contact_model = {self.contact_model!r} takes its stiffness from youngs_modulus")
         positive = {"youngs_modulus": self.youngs_modulus, "impact_velocity": self.impact_velocity}
         if self.normal_stiffness is not None:
             positive["normal_stiffness"] = self.normal_stiffness
@@ -61,6 +73,21 @@ class Material:
         for name, value in nonneg.items():
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"material: {name} = {value!r} must be zero or positive")
+
+    @property
+    def model(self) -> int:
+        """The model id of :mod:`siloflow.physics.contact` (LINEAR or HERTZ_MINDLIN)."""
+        return CONTACT_MODELS[self.contact_model]
+
+    @property
+    def effective_modulus(self) -> float:
+        """E* = Y / (2 (1 − ν²)) of two bodies of this material (Pa)."""
+        return self.youngs_modulus / (2.0 * (1.0 - self.poisson_ratio**2))
+
+    @property
+    def effective_shear_modulus(self) -> float:
+        """G* = G / (2 (2 − ν)) with G = Y / (2 (1 + ν)), of two bodies of this material (Pa)."""
+        return self.youngs_modulus / (4.0 * (2.0 - self.poisson_ratio) * (1.0 + self.poisson_ratio))
 
 
 def hertz_linear_stiffness(youngs_modulus, effective_radius, effective_mass, impact_velocity):
@@ -89,76 +116,129 @@ def collision_time(stiffness, effective_mass):
     return np.pi * np.sqrt(effective_mass / (2.0 * stiffness))
 
 
+def hertz_contact_time(effective_modulus, effective_radius, effective_mass, impact_velocity):
+    """Duration of an elastic Hertzian impact at speed v (s):
+    t_c = 2.868 (m*² / (R* E*² v))^(1/5) (Johnson 1985, §11.4), with F_n = (4/3) E* √R* δ^{3/2}."""
+    return 2.868 * (effective_mass**2 / (effective_radius * effective_modulus**2 * impact_velocity)) ** 0.2
+
+
+def tsuji_damping(restitution: float) -> float:
+    """The c of Tsuji's damping γ_n = c √(m* S_n), S_n = 2 E* √(R* δ), as LIGGGHTS's `hertz`
+    computes it: c = 2 √(5/6) |ln e| / √(ln² e + π²). With this damping a head-on Hertzian impact
+    rebounds with e_n at every speed; integrating m ẍ = −K x^{3/2} − γ_n(x) ẋ to 1e-9 gives e_n to
+    7e-6 for e_n from 0.1 to 0.99."""
+    if restitution >= 1.0:
+        return 0.0
+    log_e = math.log(restitution)
+    return 2.0 * math.sqrt(5.0 / 6.0) * abs(log_e) / math.sqrt(log_e**2 + math.pi**2)
+
+
+def hertz_mindlin_law(effective_modulus, effective_shear_modulus, effective_radius, effective_mass,
+                      restitution, friction):
+    """Law rows (…, 5) of Hertz–Mindlin with Tsuji's damping, in the layout of
+    :func:`siloflow.physics.contact.law_at` (the stiffnesses over √δ, the dampings over δ^¼):
+
+    F_n = (4/3) E* √(R* δ) δ − γ_n v_n,   γ_n = c √(m* S_n),  S_n = 2 E* √(R* δ)
+    k_t = S_t = 8 G* √(R* δ),              γ_t = c √(m* S_t)
+    c = :func:`tsuji_damping` (e_n); the tangential spring keeps its history and is capped at μ |F_n|
+    as in the linear law. The damping terms are those of LIGGGHTS's `hertz` with
+    `tangential_damping on`, with c made exact.
+    """
+    c = tsuji_damping(float(restitution))
+    sqrt_r = np.sqrt(effective_radius)
+    k_n = 4.0 / 3.0 * effective_modulus * sqrt_r
+    k_t = 8.0 * effective_shear_modulus * sqrt_r
+    gamma_n = c * np.sqrt(effective_mass * 2.0 * effective_modulus * sqrt_r)
+    gamma_t = c * np.sqrt(effective_mass * k_t)
+    return np.stack(np.broadcast_arrays(k_n, gamma_n, k_t, gamma_t, np.full(np.shape(k_n), float(friction))),
+                    axis=-1)
+
+
+def elastic_energy(model: int, k_n, overlap):
+    """Energy of the normal springs (J): ½ k_n δ² (linear), (2/5) K_n δ^{5/2} (Hertz–Mindlin, with
+    K_n the law row's first column)."""
+    if model == HERTZ_MINDLIN:
+        return 0.4 * k_n * overlap**2.5
+    return 0.5 * k_n * overlap**2
+
+
 @dataclass(frozen=True, eq=False)
 class ContactTable:
     """Precomputed per-pair (species×species) and per-wall (wall×species) contact parameters.
 
-    Arrays (float64): ``k_n``, ``gamma_n``, ``k_t``, ``gamma_t``, ``mu`` of shape (S, S), and
-    ``wall_k_n`` … ``wall_mu`` of shape (2, S) with rows :data:`CYLINDER_WALL`, :data:`PLATE_WALL`.
-    For a wall contact m_eff = m_i and R_eff = r_i (SPEC §2).
+    ``pair_law`` (S, S, LAW_COLUMNS) and ``wall_law`` (N_WALLS, S, LAW_COLUMNS), float64, are the
+    one table layout both backends read (:func:`siloflow.physics.contact.law_at`), rows of the
+    wall table indexed by :mod:`siloflow.geometry.silo`'s wall ids; ``model`` is the contact model
+    id. For a wall contact m_eff = m_i and R_eff = r_i (SPEC §2). The columns are also readable by
+    name: ``k_n``, ``gamma_n``, ``k_t``, ``gamma_t``, ``mu`` (S, S) and ``wall_k_n`` … ``wall_mu``.
     """
 
     species: SpeciesTable
     material: Material
-    k_n: np.ndarray
-    gamma_n: np.ndarray
-    k_t: np.ndarray
-    gamma_t: np.ndarray
-    mu: np.ndarray
-    wall_k_n: np.ndarray
-    wall_gamma_n: np.ndarray
-    wall_k_t: np.ndarray
-    wall_gamma_t: np.ndarray
-    wall_mu: np.ndarray
+    pair_law: np.ndarray
+    wall_law: np.ndarray
 
     @classmethod
     def build(cls, species: SpeciesTable, material: Material = Material()) -> ContactTable:
         r = species.radii
         m = species.mass
-        n_walls = len(WALL_NAMES)
         pair_mass = np.outer(m, m) / np.add.outer(m, m)
         pair_radius = np.outer(r, r) / np.add.outer(r, r)
-        wall_mass = np.broadcast_to(m, (n_walls, species.count))
-        wall_radius = np.broadcast_to(r, (n_walls, species.count))
+        wall_mass = np.broadcast_to(m, (N_WALLS, species.count))
+        wall_radius = np.broadcast_to(r, (N_WALLS, species.count))
 
         def law(mass, radius, mu):
+            if material.model == HERTZ_MINDLIN:
+                return hertz_mindlin_law(material.effective_modulus, material.effective_shear_modulus, radius,
+                                         mass, material.restitution, mu)
             if material.normal_stiffness is not None:
                 k_n = np.full(mass.shape, float(material.normal_stiffness))
             else:
                 k_n = hertz_linear_stiffness(material.youngs_modulus, radius, mass, material.impact_velocity)
             gamma_n = normal_damping(k_n, mass, material.restitution)
-            return (k_n, gamma_n, material.tangential_ratio * k_n,
-                    material.tangential_damping_ratio * gamma_n, np.full(mass.shape, float(mu)))
+            return np.stack([k_n, gamma_n, material.tangential_ratio * k_n,
+                             material.tangential_damping_ratio * gamma_n, np.full(mass.shape, float(mu))], axis=-1)
 
         wall_mu = material.friction if material.wall_friction is None else material.wall_friction
-        pair = law(pair_mass, pair_radius, material.friction)
-        wall = law(wall_mass, wall_radius, wall_mu)
-        arrays = [np.ascontiguousarray(a, dtype=np.float64) for a in (*pair, *wall)]
-        for a in arrays:
+        tables = [np.ascontiguousarray(law(pair_mass, pair_radius, material.friction), dtype=np.float64),
+                  np.ascontiguousarray(law(wall_mass, wall_radius, wall_mu), dtype=np.float64)]
+        for a in tables:
             a.setflags(write=False)
-        return cls(species, material, *arrays)
+        return cls(species, material, *tables)
+
+    COLUMNS = ("k_n", "gamma_n", "k_t", "gamma_t", "mu")
+
+    def __getattr__(self, name):
+        """``k_n`` … ``mu`` and ``wall_k_n`` … ``wall_mu``: one column of the law tables."""
+        table, column = ("wall_law", name[5:]) if name.startswith("wall_") else ("pair_law", name)
+        if column in ContactTable.COLUMNS:
+            return self.__dict__[table][..., ContactTable.COLUMNS.index(column)]
+        raise AttributeError(name)
+
+    @property
+    def model(self) -> int:
+        return self.material.model
 
     @property
     def pair_mass(self) -> np.ndarray:
         m = self.species.mass
         return np.outer(m, m) / np.add.outer(m, m)
 
-    @property
-    def pair_law(self) -> np.ndarray:
-        """(S, S, 5): k_n, γ_n, k_t, γ_t, μ of each pair side by side (the layout the kernels read)."""
-        return np.ascontiguousarray(np.stack([self.k_n, self.gamma_n, self.k_t, self.gamma_t, self.mu], axis=-1))
-
-    @property
-    def wall_law(self) -> np.ndarray:
-        """(walls, S, 5): the same for each wall and species."""
-        return np.ascontiguousarray(np.stack([self.wall_k_n, self.wall_gamma_n, self.wall_k_t, self.wall_gamma_t,
-                                              self.wall_mu], axis=-1))
-
     def collision_time(self, include_walls: bool = True) -> float:
-        """Smallest t_c = π √(m_eff / (2 k_n)) over all pairs (and walls), s (SPEC §3)."""
+        """Smallest contact time over all pairs (and walls), s: t_c = π √(m_eff / (2 k_n)) for the
+        linear law (SPEC §3), the Hertzian time at V_c (:func:`hertz_contact_time`) for
+        Hertz–Mindlin."""
+        m = self.species.mass
+        if self.model == HERTZ_MINDLIN:
+            r = self.species.radii
+            e_star, v = self.material.effective_modulus, self.material.impact_velocity
+            t = hertz_contact_time(e_star, np.outer(r, r) / np.add.outer(r, r), self.pair_mass, v).min()
+            if include_walls:
+                t = min(t, hertz_contact_time(e_star, r, m, v).min())
+            return float(t)
         t = collision_time(self.k_n, self.pair_mass).min()
         if include_walls:
-            t = min(t, collision_time(self.wall_k_n, self.species.mass[None, :]).min())
+            t = min(t, collision_time(self.wall_k_n, m[None, :]).min())
         return float(t)
 
     def time_step(self, fraction: float = 1.0 / 50.0) -> float:
@@ -180,6 +260,7 @@ class ContactTable:
 
 def youngs_modulus_for_time_step(species: SpeciesTable, dt: float, material: Material = Material(),
                                  fraction: float = 1.0 / 50.0) -> float:
-    """The Y (Pa) for which the Hertz rule gives Δt = ``fraction`` t_c (t_c ∝ Y^(-2/5))."""
+    """The Y (Pa) for which the Hertz rule (or, for Hertz–Mindlin, the Hertzian contact time) gives
+    Δt = ``fraction`` t_c (t_c ∝ Y^(-2/5) for both)."""
     reference = ContactTable.build(species, material).time_step(fraction)
     return material.youngs_modulus * (reference / dt) ** 2.5
