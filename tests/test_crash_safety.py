@@ -253,3 +253,17 @@ print(abs(engine.positions[:, 0]).max())
     done = subprocess.run([sys.executable, "-W", "ignore", "-c", script], capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr[-2000:]
     assert float(done.stdout) > 1e30
+
+
+def test_keys_added_since_a_checkpoint_take_their_defaults(tmp_path):
+    """A checkpoint written before the contact model and the hopper existed resumes under a
+    config that leaves them at their defaults, and is refused when one is set."""
+    from siloflow.experiments.silo import _check_config, _comparable
+    config = config_from_dict({"preset": "tiny"})
+    recorded = _comparable(config)
+    for section, key in (("material", "contact_model"), ("material", "poisson_ratio"), ("silo", "hopper_half_angle")):
+        del recorded[section][key]
+    _check_config("run", config, {"config": recorded}, RunDirectory(tmp_path))
+    hopper = config_from_dict({"preset": "tiny", "silo": {"hopper_half_angle": 30.0}})
+    with pytest.raises(RunError, match=r"silo.hopper_half_angle 0.0 → 30.0"):
+        _check_config("run", hopper, {"config": recorded}, RunDirectory(tmp_path))

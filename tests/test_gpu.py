@@ -121,7 +121,8 @@ def test_every_kernel_compiles_for_an_h100(sim, monkeypatch):
     # Device functions ask the current device for its compute capability; there is none here.
     monkeypatch.setattr(dispatcher, "get_current_device", lambda: pytypes.SimpleNamespace(compute_capability=(9, 0)))
     launches = sim["launches"]
-    assert {"_kick_drift", "_forces", "_neighbours", "_align", "_scan", "_close", "_place", "_forget"} <= set(launches)
+    assert {"_kick_drift", "_forces", "_neighbours", "_align", "_scan", "_close", "_place", "_forget",
+            "_contacts"} <= set(launches)
     for name, signatures in launches.items():
         for signature in signatures:
             argument_types = tuple(_numba_type(a) for a in signature)

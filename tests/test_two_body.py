@@ -99,8 +99,9 @@ def test_clamped_normal_force_gives_slightly_higher_restitution():
 
 @pytest.mark.parametrize("clamp", [False, True])
 def test_oblique_impact_on_plate_in_gross_sliding(clamp):
+    """The wall's friction (0.3) rules the impact, not the particles' (0.9)."""
     mu, e, r = 0.3, 0.88, R_BIG
-    material = sf.Material(youngs_modulus=1e8, friction=mu, restitution=e, clamp_normal=clamp)
+    material = sf.Material(youngs_modulus=1e8, friction=0.9, wall_friction=mu, restitution=e, clamp_normal=clamp)
     walls = sf.Silo(cylinder_radius=None)
     v_n, v_t = -0.5, 3.0
     species = sf.SpeciesTable((r,))
