@@ -236,7 +236,7 @@ def test_hopper_mesh_is_the_cone_and_cylinder_facing_inward():
     cone = math.pi * (silo.cylinder_radius + silo.orifice_radius) * slant
     cylinder = 2 * math.pi * silo.cylinder_radius * (top - silo.hopper_height)
     assert area == pytest.approx(cone + cylinder, rel=1e-4) and inward == len(facets) == 4 * 720
-    script = peer.hertz_input_script(problem.material, silo, problem.dt, problem.skin, 200, 8)
+    script = peer.hertz_input_script(problem.material, problem.dt, problem.skin, 200, 8)
     assert "model hertz tangential history" in script and "youngsModulus peratomtype " + "120000000 " * 7 in script
 
 

@@ -35,7 +35,7 @@ from ..geometry.silo import compile_walls
 from ..physics.contact import compile_contact
 from ..physics.rotation import advance_quaternion as _advance_quaternion
 from .backend import DONE, NEIGHBOUR_OVERFLOW, NUMERICAL_FAULT, OUTLET
-from .state import Arrays, Params, grow_neighbours, memory_bytes
+from .state import Arrays, Params, grow_neighbours, memory_bytes, packed_slots
 
 # error_model="numpy": no zero-division checks (branches) in the hot loops; a division by zero
 # cannot happen where the kernels divide (d > 0 for touching pairs).
@@ -656,13 +656,10 @@ class CpuBackend:
         """Springs given once per pair (ids i < j, ξ as i sees it) packed from slot 0 of the lower
         id's row; the next rebuild puts each in its neighbour's slot (:func:`align_history`)."""
         a, n = self.arrays, self.n
-        rows = a.slot_of[pairs[:, 0]]
-        counts = np.bincount(rows, minlength=n)
-        if max(capacity, counts.max(initial=0)) > a.nbr.shape[1]:
-            a = self.arrays = grow_neighbours(a, int(max(capacity, counts.max(initial=0))))
-        order = np.argsort(rows, kind="stable")
-        rows = rows[order]
-        column = np.arange(rows.size) - np.repeat(np.cumsum(counts) - counts, counts)
+        order, rows, column, counts = packed_slots(a.slot_of[pairs[:, 0]], n)
+        capacity = max(capacity, int(counts.max(initial=0)))
+        if capacity > a.nbr.shape[1]:
+            a = self.arrays = grow_neighbours(a, capacity)
         a.hist_partner[:n] = -1
         a.hist_xi[:n] = 0.0
         a.hist_partner[rows, column] = pairs[order, 1]

@@ -41,6 +41,7 @@ from ..geometry.silo import compile_walls
 from ..physics.contact import compile_contact
 from ..physics.rotation import advance_quaternion as _advance_quaternion
 from .backend import DONE, NUMERICAL_FAULT, OUTLET
+from .state import packed_slots
 
 _device = cuda.jit(device=True)
 advance_quaternion = _device(_advance_quaternion)
@@ -706,7 +707,7 @@ class GpuBackend:
         self.spare_int = cuda.device_array((4, cap), np.int32)
         self.spare_wall = cuda.device_array(self.wall_xi.shape, np.float64)
         self.nbr_count = cuda.to_device(np.zeros(cap, np.int32))
-        partner, xi, count = _packed_rows(host.ids[: self.n], self.n, cap, pairs, springs)
+        partner, xi, count = _packed_rows(host.slot_of, cap, pairs, springs)
         self._allocate_rows(max(int(neighbour_capacity), partner.shape[0]))
         self._load_rows(partner, xi, count)
         self.start_attempts = self.rebuild()
@@ -984,21 +985,16 @@ class GpuBackend:
         return float(np.abs(values + values[order][where]).max()), float(np.abs(values).max())
 
 
-def _packed_rows(ids: np.ndarray, n: int, cap: int, pairs: np.ndarray, springs: np.ndarray):
+def _packed_rows(slot_of: np.ndarray, cap: int, pairs: np.ndarray, springs: np.ndarray):
     """History rows for the full list from springs given once per pair: the lower id's row gets
     (j, ξ), the higher's (i, −ξ), packed from slot 0 in each row (the first rebuild aligns them).
     Returns partner (slots, cap), ξ (slots, 3, cap) and the count per row."""
-    slot_of = np.full(int(ids.max(initial=0)) + 1, -1, np.int64)
-    slot_of[ids] = np.arange(n)
     pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
     springs = np.asarray(springs, dtype=np.float64).reshape(-1, 3)
-    rows = np.concatenate([slot_of[pairs[:, 0]], slot_of[pairs[:, 1]]])
-    partner = np.concatenate([pairs[:, 1], pairs[:, 0]])
-    xi = np.concatenate([springs, -springs])
-    order = np.argsort(rows, kind="stable")
-    rows, partner, xi = rows[order], partner[order], xi[order]
-    count = np.bincount(rows, minlength=cap).astype(np.int32)
-    column = np.arange(rows.size) - np.repeat(np.cumsum(count) - count, count)
+    order, rows, column, count = packed_slots(np.concatenate([slot_of[pairs[:, 0]], slot_of[pairs[:, 1]]]), cap)
+    partner = np.concatenate([pairs[:, 1], pairs[:, 0]])[order]
+    xi = np.concatenate([springs, -springs])[order]
+    count = count.astype(np.int32)
     slots = int(count.max(initial=0))
     out_partner = np.full((slots, cap), -1, np.int32)
     out_xi = np.zeros((slots, 3, cap))

@@ -117,6 +117,17 @@ def grow_neighbours(arrays: Arrays, nbr_cap: int) -> Arrays:
                            **thread_buffers(arrays.thread_partner.shape[0], nbr_cap))
 
 
+def packed_slots(rows: np.ndarray, n_rows: int):
+    """Entries (springs) packed into their rows from slot 0, in their given order within a row:
+    (the order that sorts the entries by row, their rows in that order, their slots, the count of
+    each row)."""
+    order = np.argsort(rows, kind="stable")
+    rows = rows[order]
+    counts = np.bincount(rows, minlength=n_rows)
+    slots = np.arange(rows.size) - np.repeat(np.cumsum(counts) - counts, counts)
+    return order, rows, slots, counts
+
+
 def memory_bytes(arrays: Arrays) -> int:
     return sum(a.nbytes for a in arrays)
 

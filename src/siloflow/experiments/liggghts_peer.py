@@ -204,13 +204,31 @@ def parse_log(text: str, n_start: int) -> list[dict]:
     return rows
 
 
+def _mpirun(folder: Path, name: str, ranks: int, timeout: float | None = None) -> str:
+    """Run ``mpirun -np ranks liggghts -in in.NAME -log log.NAME`` in ``folder``; returns the log's
+    text, or raises RunError with LIGGGHTS's ERROR line."""
+    exe, mpirun = find_liggghts()
+    env = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1", OMP_NUM_THREADS="1")
+    # The screen output goes to a file: LIGGGHTS 3.8 under mpirun crashes with "-screen none".
+    cmd = [mpirun, "-np", str(ranks), exe, "-in", f"in.{name}", "-log", f"log.{name}"]
+    with open(folder / "screen.txt", "w") as screen:
+        result = subprocess.run(cmd, cwd=folder, env=env, stdout=screen, stderr=subprocess.STDOUT, text=True,
+                                timeout=timeout)
+    log = folder / f"log.{name}"
+    text = log.read_text() if log.exists() else ""
+    if result.returncode != 0 or "ERROR" in text:
+        screen_text = (folder / "screen.txt").read_text(errors="replace")
+        error = next((line for line in (text + screen_text).splitlines() if "ERROR" in line),
+                     f"exit status {result.returncode}")
+        raise RunError(f"LIGGGHTS failed in {folder}: {error.strip()}")
+    return text
+
+
 def run_liggghts(beds: dict[str, Bed], steps: int, directory: Path, ranks: int = 2,
                  timeout: float | None = None) -> list[dict]:
     """For each phase, write the problem into ``directory``/PHASE (bed.data, in.bench, the plate
     mesh), run ``mpirun -np ranks liggghts -in in.bench`` there and return its row."""
-    exe, mpirun = find_liggghts()
     problem = BenchProblem.standard()
-    env = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1", OMP_NUM_THREADS="1")
     half = problem.walls.cylinder_radius + problem.big_radius
     rows = []
     for phase, bed in beds.items():
@@ -222,21 +240,9 @@ def run_liggghts(beds: dict[str, Bed], steps: int, directory: Path, ranks: int =
             (folder / "plate_open.stl").write_text(plate_stl(half, problem.walls.orifice_radius))
         (folder / "in.bench").write_text(input_script(problem, steps, phase, bed.orifice_open,
                                                       problem.species.count + 1))
-        # The screen output goes to a file: LIGGGHTS 3.8 under mpirun crashes with "-screen none".
-        cmd = [mpirun, "-np", str(ranks), exe, "-in", "in.bench", "-log", "log.bench"]
-        with open(folder / "screen.txt", "w") as screen:
-            result = subprocess.run(cmd, cwd=folder, env=env, stdout=screen, stderr=subprocess.STDOUT, text=True,
-                                    timeout=timeout)
-        log = folder / "log.bench"
-        text = log.read_text() if log.exists() else ""
-        if result.returncode != 0 or "ERROR" in text:
-            screen_text = (folder / "screen.txt").read_text(errors="replace")
-            error = next((line for line in (text + screen_text).splitlines() if "ERROR" in line),
-                         f"exit status {result.returncode}")
-            raise RunError(f"LIGGGHTS failed in {folder}: {error.strip()}")
-        measured = parse_log(text, bed.n)
+        measured = parse_log(_mpirun(folder, "bench", ranks, timeout), bed.n)
         if len(measured) != 1:
-            raise RunError(f"LIGGGHTS log {log}: no timed run of phase {phase!r} found")
+            raise RunError(f"LIGGGHTS log {folder / 'log.bench'}: no timed run of phase {phase!r} found")
         rows.append(dict(measured[0], n=bed.n))
     return rows
 
@@ -271,7 +277,7 @@ def hopper_stl(silo, top: float, segments: int = 360) -> str:
     return "".join(out)
 
 
-def hertz_input_script(material, silo, dt: float, skin: float, steps: int, n_types: int) -> str:
+def hertz_input_script(material, dt: float, skin: float, steps: int, n_types: int) -> str:
     """A LIGGGHTS input: ``pair_style gran model hertz tangential history`` from the material
     (Y, ν per atom type; e, μ per pair; the walls, type ``n_types``, of the same material, with
     ``material.wall_friction``), the hopper as the mesh ``hopper.stl``, ``steps`` steps, then the
@@ -309,22 +315,13 @@ def hertz_input_script(material, silo, dt: float, skin: float, steps: int, n_typ
 
 def _hopper_liggghts(problem: BenchProblem, bed: Bed, steps: int, folder: Path, ranks: int) -> dict:
     """LIGGGHTS's side of :func:`compare_hopper`, run in ``folder``."""
-    exe, mpirun = find_liggghts()
     folder.mkdir(parents=True, exist_ok=True)
     top = float(bed.positions[:, 2].max()) + 20 * problem.big_radius
     write_data(folder / "bed.data", bed, problem, top)
     (folder / "hopper.stl").write_text(hopper_stl(problem.walls, top))
-    (folder / "in.hopper").write_text(hertz_input_script(problem.material, problem.walls, problem.dt, problem.skin,
-                                                         steps, problem.species.count + 1))
-    env = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1", OMP_NUM_THREADS="1")
-    with open(folder / "screen.txt", "w") as screen:
-        result = subprocess.run([mpirun, "-np", str(ranks), exe, "-in", "in.hopper", "-log", "log.hopper"],
-                                cwd=folder, env=env, stdout=screen, stderr=subprocess.STDOUT)
-    text = (folder / "log.hopper").read_text() if (folder / "log.hopper").exists() else ""
-    if result.returncode != 0 or "ERROR" in text or not (folder / "final.dump").exists():
-        error = next((line for line in text.splitlines() if "ERROR" in line), f"exit status {result.returncode}")
-        raise RunError(f"LIGGGHTS failed in {folder}: {error.strip()}")
-    row = parse_log(text, bed.n)[0]
+    (folder / "in.hopper").write_text(hertz_input_script(problem.material, problem.dt, problem.skin, steps,
+                                                         problem.species.count + 1))
+    row = parse_log(_mpirun(folder, "hopper", ranks), bed.n)[0]
     dump = (folder / "final.dump").read_text().splitlines()
     start = next(k for k, line in enumerate(dump) if line.startswith("ITEM: ATOMS")) + 1
     atoms = np.array([[float(x) for x in line.split()] for line in dump[start:]]).reshape(-1, 7)
@@ -341,6 +338,7 @@ def compare_hopper(n: int, steps: int, directory: Path, cache: Path | None = Non
     the cone and cylinder one STL mesh, in ``directory``). Returns both kinetic energies
     (translational + rotational, J) and the ids that left (siloflow: below the outlet; LIGGGHTS:
     lost from the box, or in it below the outlet)."""
+    find_liggghts()  # before minutes of siloflow
     problem = hopper_problem()
     bed = hopper_bed(n, cache, log=log)
     engine = problem.engine(bed)

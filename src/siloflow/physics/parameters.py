@@ -140,9 +140,9 @@ def hertz_mindlin_law(effective_modulus, effective_shear_modulus, effective_radi
 
     F_n = (4/3) E* √(R* δ) δ − γ_n v_n,   γ_n = c √(m* S_n),  S_n = 2 E* √(R* δ)
     k_t = S_t = 8 G* √(R* δ),              γ_t = c √(m* S_t)
-    c = :func:`tsuji_damping` (e_n); the tangential spring keeps its history and is capped at μ |F_n|
-    as in the linear law. The damping terms are those of LIGGGHTS's `hertz` with
-    `tangential_damping on`, with c made exact.
+    c = :func:`tsuji_damping` (e_n); the tangential spring keeps its history and its force is capped
+    at μ |F_n| as LIGGGHTS caps it (:func:`siloflow.physics.contact.contact_force`, ``spring_cap``).
+    The damping terms are those of LIGGGHTS's `hertz` with `tangential_damping on`.
     """
     c = tsuji_damping(float(restitution))
     sqrt_r = np.sqrt(effective_radius)
@@ -160,6 +160,11 @@ def elastic_energy(model: int, k_n, overlap):
     if model == HERTZ_MINDLIN:
         return 0.4 * k_n * overlap**2.5
     return 0.5 * k_n * overlap**2
+
+
+def _effective(values: np.ndarray) -> np.ndarray:
+    """a_i a_j / (a_i + a_j) for every pair of species: m_eff or R_eff, (S, S)."""
+    return np.outer(values, values) / np.add.outer(values, values)
 
 
 @dataclass(frozen=True, eq=False)
@@ -182,8 +187,8 @@ class ContactTable:
     def build(cls, species: SpeciesTable, material: Material = Material()) -> ContactTable:
         r = species.radii
         m = species.mass
-        pair_mass = np.outer(m, m) / np.add.outer(m, m)
-        pair_radius = np.outer(r, r) / np.add.outer(r, r)
+        pair_mass = _effective(m)
+        pair_radius = _effective(r)
         wall_mass = np.broadcast_to(m, (N_WALLS, species.count))
         wall_radius = np.broadcast_to(r, (N_WALLS, species.count))
 
@@ -221,8 +226,7 @@ class ContactTable:
 
     @property
     def pair_mass(self) -> np.ndarray:
-        m = self.species.mass
-        return np.outer(m, m) / np.add.outer(m, m)
+        return _effective(self.species.mass)
 
     def collision_time(self, include_walls: bool = True) -> float:
         """Smallest contact time over all pairs (and walls), s: t_c = π √(m_eff / (2 k_n)) for the
@@ -232,7 +236,7 @@ class ContactTable:
         if self.model == HERTZ_MINDLIN:
             r = self.species.radii
             e_star, v = self.material.effective_modulus, self.material.impact_velocity
-            t = hertz_contact_time(e_star, np.outer(r, r) / np.add.outer(r, r), self.pair_mass, v).min()
+            t = hertz_contact_time(e_star, _effective(r), self.pair_mass, v).min()
             if include_walls:
                 t = min(t, hertz_contact_time(e_star, r, m, v).min())
             return float(t)
