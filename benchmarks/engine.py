@@ -1,6 +1,6 @@
 """Engine throughput on the standard silo benchmark, for 1 and 2 threads.
 
-The problem and the beds are those of ``siloflow bench`` (siloflow.experiments.bench: 7 species,
+The problem and the beds are those of ``siloflow bench`` (siloflow.bench: 7 species,
 silo 16 r_b, orifice 5 r_b, one k_n with Δt = 1e-5 s = t_c/50, e_n = 0.88, μ = 0.5; beds cached in
 ~/.cache/siloflow). This script adds the thread count as a parameter and keeps the rows in
 benchmarks/results/engine.json. The side-by-side run with LIGGGHTS is
@@ -17,7 +17,7 @@ import json
 import sys
 from pathlib import Path
 
-from siloflow.experiments.bench import run_bench
+from siloflow.bench import run_bench
 
 RESULTS = Path(__file__).parent / "results"
 

@@ -31,9 +31,9 @@ from pathlib import Path
 import numpy as np
 
 from siloflow import Engine, Material
+from siloflow.bench import (BLOCK, BenchProblem, Bed, default_cache, discharging_bed, settle, settled_bed,
+                            stacked_blocks, time_steps)
 from siloflow.experiments import config_from_dict
-from siloflow.experiments.bench import (BLOCK, BenchProblem, Bed, default_cache, discharging_bed, settle,
-                                        settled_bed, stacked_blocks, time_steps)
 
 PAPER_DT = 6.3e-7
 CHECKPOINTS = (1, 10, 100, 1000, 2000)

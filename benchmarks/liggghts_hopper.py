@@ -1,13 +1,13 @@
 """Hertz–Mindlin in a conical hopper: siloflow against LIGGGHTS 3.8 from the same state.
 
-The problem (siloflow.experiments.bench.hopper_problem): the benchmark's 7 species and silo
+The problem (siloflow.bench.hopper_problem): the benchmark's 7 species and silo
 (R_c = 16 r_b, orifice 5 r_b, outlet 10 r_b below it) with a hopper of half-angle 30°,
 Hertz–Mindlin with Y = 120 MPa, ν = 0.3, e = 0.88, μ = 0.5 (walls too), Δt = 1e-5 s, skin
 0.2 r_min. The bed (bench.hopper_bed, cached in ~/.cache/siloflow/bench): the benchmark's settled
 bed lifted into the cylinder, settled in the hopper with the orifice closed, then discharged for
 0.25 s. From it, without contact history, both codes run the same steps: siloflow with its
 analytic cone, LIGGGHTS with `pair_style gran model hertz tangential history` and the cone and
-cylinder as one STL mesh (liggghts_peer.hopper_stl, 360 segments). Compared: the kinetic energy
+cylinder as one STL mesh (siloflow.bench.liggghts.hopper_stl, 360 segments). Compared: the kinetic energy
 after the steps and the particles that left.
 
     python benchmarks/liggghts_hopper.py [--n 20000] [--steps 200] [--ranks 2]
@@ -23,7 +23,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from siloflow.experiments.liggghts_peer import compare_hopper
+from siloflow.bench import compare_hopper
 
 RESULTS = Path(__file__).parent / "results"
 

@@ -19,7 +19,7 @@ import sys
 import numpy as np
 
 import siloflow as sf
-from siloflow.experiments.bench import lattice_in_cylinder
+from siloflow.bench import lattice_in_cylinder
 
 FIELDS = ("ids", "positions", "velocities", "angular_velocities", "orientations")
 

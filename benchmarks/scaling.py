@@ -3,7 +3,7 @@
 Beds: the N lowest particles of the settled 20,000-particle bed of ``siloflow bench`` for
 N ≤ 20,000; for larger N, copies of that bed side by side on one plate (pitch 2 R_c + 2 r_b,
 no cylinder), timed during their first steps, while they are still dense beds. The contact law,
-Δt and skin are the benchmark's (siloflow.experiments.bench).
+Δt and skin are the benchmark's (siloflow.bench).
 
     python benchmarks/scaling.py [--sizes 1000 10000 100000 1000000] [--threads 2 1] [--steps 500]
 
@@ -22,7 +22,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from siloflow import Silo
-from siloflow.experiments.bench import Bed, BenchProblem, settled_bed, time_steps
+from siloflow.bench import Bed, BenchProblem, settled_bed, time_steps
 
 RESULTS = Path(__file__).parent / "results"
 

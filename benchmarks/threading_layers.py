@@ -43,7 +43,7 @@ def _child(n: int, threads: int | None, steps: int) -> None:
     import psutil
 
     import siloflow  # noqa: F401  (its threading settings, before any kernel runs)
-    from siloflow.experiments.bench import BenchProblem, settled_bed, time_steps
+    from siloflow.bench import BenchProblem, settled_bed, time_steps
 
     process = psutil.Process()
     engine = BenchProblem.standard().engine(settled_bed(n), threads)
@@ -125,7 +125,7 @@ def main(argv=None):
                         help="an environment variable for every case (repeatable)")
     args = parser.parse_args(argv)
     env = dict(item.split("=", 1) for item in args.env)
-    from siloflow.experiments.bench import settled_bed
+    from siloflow.bench import settled_bed
     rows = []
     for n in args.sizes:
         settled_bed(n, log=lambda s: print(s, file=sys.stderr))  # made once, before any timing

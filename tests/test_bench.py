@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from siloflow import cli
-from siloflow.experiments import bench
-from siloflow.experiments import liggghts_peer as peer
+from siloflow import bench
+from siloflow.bench import liggghts as peer
 from siloflow.physics.parameters import collision_time
 
 N = 500  # two or three layers: a bed that settles in seconds
@@ -91,7 +91,12 @@ def test_rows_count_particle_steps_and_what_left(bed, flow, cache):
     for r in rows:
         assert r["code"] == "siloflow" and r["steps"] == 60 and r["workers"] == 1
         assert r["n"] == (N if r["phase"] == "settled bed" else flow.n)
-        assert r["psps"] == pytest.approx(r["particles"] * r["steps"] / r["wall_s"])
+        # each call's particles count as the mean of its start and end: between the particles
+        # at the end and at the start (equal to their mean only if none left, or all in one call)
+        rate = r["steps"] / r["wall_s"]
+        assert r["particles_end"] * rate * (1 - 1e-12) <= r["psps"] <= r["n"] * rate * (1 + 1e-12)
+        if r["particles_end"] == r["n"]:
+            assert r["psps"] == pytest.approx(r["particles"] * rate)
         assert 0 < r["particles_end"] <= r["n"] and r["memory_mib"] > 0 and r["rebuilds"] >= 0
         assert math.isfinite(r["kinetic_energy"])
     bed_row, discharge_row = rows[:2]

@@ -101,11 +101,13 @@ def test_relocated_particles_restart_at_rest_without_springs(rng):
     # each spring is stored once, in the row of the pair's lower id, and only for touching pairs
     a = engine._backend.arrays
     touching = {tuple(p) for p in c.pairs}
-    # (the whole row: a slot past the row's end must not keep a stale spring)
+    # (the whole row: a slot past the row's end must not keep a stale spring; a slot names its
+    # neighbour and holds a spring when ξ ≠ 0)
     stored = [(int(a.ids[row]), int(a.hist_partner[row, h])) for row in range(engine.n)
-              for h in range(a.hist_partner.shape[1]) if a.hist_partner[row, h] >= 0]
+              for h in range(a.hist_partner.shape[1]) if np.any(a.hist_xi[row, h] != 0.0)]
     assert set(stored) <= touching and all(i < j for i, j in stored) and len(set(stored)) == len(stored)
     assert all(a.hist_partner[row, a.hist_count[row]:].max(initial=-1) == -1 for row in range(engine.n))
+    assert all(not a.hist_xi[row, a.hist_count[row]:].any() for row in range(engine.n))
     assert {tuple(p) for p in engine.state().spring_pairs} == touching
     assert len(c.pairs) > 0
 

@@ -8,6 +8,7 @@ from conftest import gas_in_cylinder
 
 import siloflow as sf
 from siloflow.geometry import CONE, CYLINDER, PLATE, wall_geometry
+from siloflow.geometry.silo import wall_clearance
 
 
 def hopper(angle=30.0, orifice_open=False, r_b=0.01, cylinder=6.0, orifice=2.5):
@@ -60,6 +61,32 @@ def inside_the_silo(silo, positions):
     z = positions[:, 2]
     radius = silo.orifice_radius + (silo.cylinder_radius - silo.orifice_radius) * np.clip(z / silo.hopper_height, 0, 1)
     return (z < 0) | (rho < radius)
+
+
+@pytest.mark.parametrize("silo", [hopper(30.0), hopper(30.0, orifice_open=True), hopper(60.0, orifice_open=True),
+                                  sf.Silo(cylinder_radius=0.06, orifice_radius=0.025, orifice_open=True),
+                                  sf.Silo(cylinder_radius=0.06)], ids=["lid", "rim", "wide", "flat", "closed"])
+def test_wall_clearance_bounds_the_distance_and_moves_no_faster_than_the_centre(rng, silo):
+    """The force loop skips the walls whose clearance exceeds r + the distance a centre can still
+    move: that is safe only if the clearance never exceeds the distance to the face and changes by
+    at most |Δx|."""
+    walls = silo.parameters()
+    top = silo.hopper_height + 0.03
+    points = np.c_[rng.uniform(-0.065, 0.065, (4000, 2)), rng.uniform(-0.02, top, 4000)]
+    reach = 1.0  # a sphere this large touches every face whose foot it has: overlap = reach − distance
+    touched = 0
+    for wall in range(silo.walls_in_use):
+        for x in points:
+            overlap = wall_geometry(wall, *x, reach, walls)[0]
+            if overlap > 0.0:
+                touched += 1
+                assert wall_clearance(wall, *x, walls) <= reach - overlap + 1e-12
+        step = rng.normal(size=(len(points), 3)) * 0.003
+        before = np.array([wall_clearance(wall, *x, walls) for x in points])
+        after = np.array([wall_clearance(wall, *x, walls) for x in points + step])
+        finite = np.isfinite(before)
+        assert np.all(np.abs(after - before)[finite] <= np.linalg.norm(step, axis=1)[finite] + 1e-12)
+    assert touched > 2000
 
 
 def test_a_bed_settles_in_the_hopper_and_leaves_only_through_the_orifice(rng):

@@ -137,3 +137,64 @@ def test_many_steps_with_history_match_reference(rng, clamp, model, geometry, de
     assert_same_contacts(walls, ref.walls, force_scale, length, 1e-10)
     np.testing.assert_allclose(engine.positions, ref.pos, rtol=0, atol=1e-12)
     np.testing.assert_allclose(engine.forces, ref.force, rtol=0, atol=1e-10 * force_scale)
+
+
+@pytest.mark.parametrize("device", ["cpu", "gpu"])
+def test_a_wall_that_appears_between_builds_is_felt(rng, device):
+    """The CPU visits only the walls within reach, marked at each build: closing the hopper's lid
+    between builds must mark it at once (the reference sees every wall at every step)."""
+    engine = silo_engine(rng, n=150 if device == "cpu" else 100, hopper=30.0, orifice_open=True, device=device)
+    sys = system_of(engine)
+    ref = ReferenceDEM(sys, engine.positions, engine.velocities, engine.angular_velocities)
+    for step in range(40):
+        if step == 20:
+            rebuilds = engine.rebuilds
+            engine.close_orifice()
+            sys["silo"] = engine.walls
+            assert engine.rebuilds == rebuilds  # (no build in between: the marks are refreshed)
+        engine.step(1)
+        ref.step()
+    assert any(wall == 1 for _, wall, *_ in ref.walls), "the lid must be touched"
+    pairs, walls = engine_rows(engine.contacts())
+    force_scale = np.abs(ref.force).max()
+    assert_same_contacts(walls, ref.walls, force_scale, engine.species_table.radius[-1], 1e-10)
+    np.testing.assert_allclose(engine.forces, ref.force, rtol=0, atol=1e-10 * force_scale)
+
+
+def test_removed_particles_leave_the_list_and_the_forces(rng):
+    """A removal is cut off in the rebuild's own sort: the list is then every pair within the
+    cutoff among those left, no spring names a removed particle, and the steps that follow are
+    the reference's without them."""
+    engine = silo_engine(rng, n=300)
+    engine.step(20)  # springs
+    gone = rng.choice(engine.ids, 50, replace=False)
+    engine.remove(gone)
+    np.testing.assert_array_equal(engine.ids, np.setdiff1d(np.arange(300), gone))
+    a, n = engine._backend.arrays, engine.n
+    assert n == 250 and np.all(a.slot_of[gone] == -1) and np.all(a.slot_of[a.ids[:n]] == np.arange(n))
+    r = engine.species_table.radii[a.species[:n]]
+    dist = cdist(a.pos[:n], a.pos[:n])
+    np.fill_diagonal(dist, np.inf)
+    want = (dist < r[:, None] + r[None, :] + engine.skin) & (a.ids[:n, None] < a.ids[None, :n])
+    got = np.zeros_like(want)
+    for i in range(n):
+        got[i, a.nbr[i, : a.nbr_count[i]]] = True
+    np.testing.assert_array_equal(got, want)
+    pairs, springs = engine._backend.springs()
+    assert len(pairs) > 100 and not set(pairs.ravel().tolist()) & set(gone.tolist())
+
+    ref = ReferenceDEM(system_of(engine), engine.positions, engine.velocities, engine.angular_velocities)
+    ref.force, ref.torque = engine.forces, engine.torques  # (those of the step they left in)
+    ref.springs = {(int(i), int(j)): s for (i, j), s in zip(pairs, springs)}
+    wall_springs = engine._by_id("wall_xi")
+    ref.wall_springs = {(int(engine.ids[k]), w): wall_springs[k, w] for k in range(n)
+                        for w in range(wall_springs.shape[1]) if wall_springs[k, w].any()}
+    for _ in range(30):
+        engine.step(1)
+        ref.step()
+    force_scale = np.abs(ref.force).max()
+    length = engine.species_table.radius[-1]
+    pair_rows, wall_rows = engine_rows(engine.contacts())
+    assert_same_contacts(pair_rows, ref.pairs, force_scale, length, 1e-10)
+    np.testing.assert_allclose(engine.positions, ref.pos, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(engine.forces, ref.force, rtol=0, atol=1e-10 * force_scale)

@@ -340,21 +340,24 @@ def _bench_line(row: dict) -> str:
 
 
 def _cmd_bench(args) -> int:
-    from .experiments.bench import ratios, run_bench
-    from .experiments.liggghts_peer import PeerMissing, find_liggghts
+    from .bench import liggghts, ratios, run_bench
 
     peer = args.peer
     if peer:
         try:
-            find_liggghts()
-        except PeerMissing as missing:
+            liggghts.find_liggghts()
+        except liggghts.PeerMissing as missing:
             print(f"siloflow: {missing}", file=sys.stderr)
             peer = None
     if not args.json:
         print("  ".join(name.rjust(width) for name, _, _, width in BENCH_COLUMNS))
-    rows = run_bench(args.sizes, args.steps, args.threads, peer, args.repeats, cache=args.cache, workdir=args.keep,
-                     ranks=args.ranks, device=args.device, log=lambda line: print(line, file=sys.stderr, flush=True),
-                     on_row=lambda row: print(json.dumps(row) if args.json else _bench_line(row), flush=True))
+    try:
+        rows = run_bench(args.sizes, args.steps, args.threads, peer, args.repeats, cache=args.cache,
+                         workdir=args.keep, ranks=args.ranks, device=args.device,
+                         log=lambda line: print(line, file=sys.stderr, flush=True),
+                         on_row=lambda row: print(json.dumps(row) if args.json else _bench_line(row), flush=True))
+    except liggghts.PeerFailed as failed:
+        raise RunError(str(failed)) from None
     for r in ratios(rows):
         if args.json:
             print(json.dumps(r), flush=True)

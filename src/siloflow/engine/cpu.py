@@ -31,7 +31,7 @@ import numba
 import numpy as np
 from numba import prange
 
-from ..geometry.silo import compile_walls
+from ..geometry.silo import compile_wall_clearance, compile_walls
 from ..physics.contact import compile_contact
 from ..physics.rotation import advance_quaternion as _advance_quaternion
 from .backend import DONE, NEIGHBOUR_OVERFLOW, NUMERICAL_FAULT, OUTLET
@@ -45,6 +45,7 @@ _parallel = numba.njit(cache=True, error_model="numpy", parallel=True)
 advance_quaternion = _jit(_advance_quaternion)
 pair_contact, wall_contact = compile_contact(_jit, glue=_inline)
 wall_geometry = compile_walls(_jit, glue=_inline)
+wall_clearance = compile_wall_clearance(_inline)
 
 
 @_inline
@@ -61,6 +62,17 @@ def _add_contact(fx, fy, fz, tx, ty, tz, ax, ay, az, f):
 
 
 @_inline
+def _reset_force(force, torque, i, m, gx, gy, gz):
+    """Force m g and zero torque on slot i: the start of its sums."""
+    force[i, 0] = m * gx
+    force[i, 1] = m * gy
+    force[i, 2] = m * gz
+    torque[i, 0] = 0.0
+    torque[i, 1] = 0.0
+    torque[i, 2] = 0.0
+
+
+@_inline
 def _clear_slot(hist_partner, hist_xi, i, q):
     """History slot q of row i holds no spring: partner −1, ξ = 0."""
     hist_partner[i, q] = -1
@@ -70,8 +82,8 @@ def _clear_slot(hist_partner, hist_xi, i, q):
 
 
 @_parallel
-def _kick_drift_loop(pos, vel, omega, quat, force, torque, pos_ref, species, inv_mass, inv_inertia, n,
-                     half_kicks, dt, outlet_z, domain_r2):
+def _kick_drift_loop(pos, vel, omega, quat, force, torque, pos_ref, species, mass, inv_mass, inv_inertia, n,
+                     half_kicks, dt, outlet_z, domain_r2, gx, gy, gz):
     max_disp2 = 0.0
     below = 0
     faults = 0
@@ -80,10 +92,20 @@ def _kick_drift_loop(pos, vel, omega, quat, force, torque, pos_ref, species, inv
         a = 0.5 * dt * inv_mass[s]
         b = 0.5 * dt * inv_inertia[s]
         for d in range(3):
-            for _ in range(half_kicks):
-                vel[i, d] += a * force[i, d]
-                omega[i, d] += b * torque[i, d]
-            pos[i, d] += dt * vel[i, d]
+            f = force[i, d]
+            t = torque[i, d]
+            v = vel[i, d]
+            w = omega[i, d]
+            if half_kicks >= 1:
+                v += a * f
+                w += b * t
+            if half_kicks == 2:  # the second addition of its own (see the docstring)
+                v += a * f
+                w += b * t
+            vel[i, d] = v
+            omega[i, d] = w
+            pos[i, d] += dt * v
+        _reset_force(force, torque, i, mass[s], gx, gy, gz)  # the forces are used: start the next sums
         q = advance_quaternion(quat[i, 0], quat[i, 1], quat[i, 2], quat[i, 3],
                                omega[i, 0], omega[i, 1], omega[i, 2], dt)
         for d in range(4):
@@ -104,7 +126,9 @@ def _kick_drift_loop(pos, vel, omega, quat, force, torque, pos_ref, species, inv
 
 @_jit
 def kick_drift(st, p, n, half_kicks):
-    """``half_kicks`` times v += ½Δt F/m and ω += ½Δt T/I, then drift x and q by Δt.
+    """``half_kicks`` times v += ½Δt F/m and ω += ½Δt T/I, then drift x and q by Δt; the force and
+    torque are then reset to gravity and zero, ready for :func:`compute_forces` with ``reset=False``
+    (one pass over the particles fewer per step).
 
     Two half kicks (the previous step's second and this step's first) are applied as two
     additions, so a run split into several calls is bitwise the same as one long call.
@@ -112,8 +136,9 @@ def kick_drift(st, p, n, half_kicks):
     number of particles with a position or velocity that is not finite or a centre beyond
     ``Params.domain_radius``).
     """
-    return _kick_drift_loop(st.pos, st.vel, st.omega, st.quat, st.force, st.torque, st.pos_ref, st.species,
-                            p.inv_mass, p.inv_inertia, n, half_kicks, p.dt, p.outlet_z, p.domain_radius ** 2)
+    return _kick_drift_loop(st.pos, st.vel, st.omega, st.quat, st.force, st.torque, st.pos_ref, st.species, p.mass,
+                            p.inv_mass, p.inv_inertia, n, half_kicks, p.dt, p.outlet_z, p.domain_radius ** 2, p.gx,
+                            p.gy, p.gz)
 
 
 @_parallel
@@ -134,19 +159,14 @@ def half_kick(st, p, n):
 
 
 @_parallel
-def _forces_loop(pos, vel, omega, species, ids, force, torque, nbr, nbr_count, hist_partner, hist_xi, wall_xi,
-                 cell_start, layers, radius, mass, model, pair_law, wall_law, walls, wall_ids, gx, gy, gz,
-                 spring_dt, clamp, n, update_history, workers):
+def _forces_loop(pos, vel, omega, species, force, torque, nbr, nbr_count, hist_xi, wall_xi, wall_near, cell_start,
+                 layers, radius, mass, model, pair_law, wall_law, walls, wall_ids, gx, gy, gz, spring_dt, clamp, n,
+                 update_history, reset, workers):
     cells_per_layer = layers[0]
     n_layers = layers[1]
-    for i in prange(n):
-        m = mass[species[i]]
-        force[i, 0] = m * gx
-        force[i, 1] = m * gy
-        force[i, 2] = m * gz
-        torque[i, 0] = 0.0
-        torque[i, 1] = 0.0
-        torque[i, 2] = 0.0
+    if reset:
+        for i in prange(n):
+            _reset_force(force, torque, i, mass[species[i]], gx, gy, gz)
     # Chunks of two cell layers. A row's partners lie at most one layer away, so chunks of one
     # colour (every other chunk) never write the same particle: they run in parallel, the two
     # colours one after the other. The order of every sum is fixed by the slots alone.
@@ -190,7 +210,9 @@ def _forces_loop(pos, vel, omega, species, ids, force, torque, nbr, nbr_count, h
                         d2 = dx * dx + dy * dy + dz * dz
                         if d2 >= rs * rs:
                             if update_history:  # an open contact loses its spring
-                                _clear_slot(hist_partner, hist_xi, i, q)
+                                hist_xi[i, q, 0] = 0.0
+                                hist_xi[i, q, 1] = 0.0
+                                hist_xi[i, q, 2] = 0.0
                             continue
                         overlap, nx, ny, nz, ax, ay, az, f = pair_contact(
                             model, pair_law[si, sj], dx, dy, dz, d2, ri, rj, vi0, vi1, vi2, wi0, wi1, wi2,
@@ -207,15 +229,18 @@ def _forces_loop(pos, vel, omega, species, ids, force, torque, nbr, nbr_count, h
                         torque[j, 1] -= t[1]
                         torque[j, 2] -= t[2]
                         if update_history:
-                            hist_partner[i, q] = ids[j]
                             hist_xi[i, q, 0] = f[6]
                             hist_xi[i, q, 1] = f[7]
                             hist_xi[i, q, 2] = f[8]
 
-                    # Walls: one spring slot per wall, 0 when not touching.
+                    # Walls: one spring slot per wall, 0 when not touching; only the walls this
+                    # particle can reach before the next build (their springs are 0 otherwise).
                     # len(wall_ids) is known when compiling: the loop is unrolled and each wall's
                     # dispatch folded (a count read at run time cost the flat silo 6 % of its speed)
+                    near = wall_near[i]
                     for wall in range(len(wall_ids)):
+                        if not near & (1 << wall):
+                            continue
                         overlap, nx, ny, nz = wall_geometry(wall, x0, x1, x2, ri, walls)
                         if overlap > 0.0:
                             ax, ay, az, f = wall_contact(model, wall_law[wall, si], overlap, nx, ny, nz, ri, vi0,
@@ -240,8 +265,9 @@ def _forces_loop(pos, vel, omega, species, ids, force, torque, nbr, nbr_count, h
 
 
 @_jit
-def compute_forces(st, p, n, update_history, workers):
-    """Total force and torque on every particle from its contacts, walls and gravity.
+def compute_forces(st, p, n, update_history, workers, reset=True):
+    """Total force and torque on every particle from its contacts, walls and gravity (``reset=False``:
+    the sums start from the force and torque in place, as :func:`kick_drift` leaves them).
 
     Each pair is evaluated once, in the row of its lower id, and applied to both particles.
     With ``update_history`` the tangential springs are advanced by Δt and stored in place
@@ -250,10 +276,10 @@ def compute_forces(st, p, n, update_history, workers):
     reading it inside a compiled function would keep the function out of the on-disk cache).
     """
     spring_dt = p.dt if update_history else 0.0
-    _forces_loop(st.pos, st.vel, st.omega, st.species, st.ids, st.force, st.torque, st.nbr, st.nbr_count,
-                 st.hist_partner, st.hist_xi, st.wall_xi, st.cell_start, st.layers, p.radius, p.mass, p.model,
-                 p.pair_law, p.wall_law, p.walls, p.wall_ids, p.gx, p.gy, p.gz, spring_dt, p.clamp_normal, n,
-                 update_history, workers)
+    _forces_loop(st.pos, st.vel, st.omega, st.species, st.force, st.torque, st.nbr, st.nbr_count, st.hist_xi,
+                 st.wall_xi, st.wall_near, st.cell_start, st.layers, p.radius, p.mass, p.model, p.pair_law,
+                 p.wall_law, p.walls, p.wall_ids, p.gx, p.gy, p.gz, spring_dt, p.clamp_normal, n, update_history,
+                 reset, workers)
 
 
 @_parallel
@@ -270,9 +296,9 @@ def _align_loop(ids, nbr, nbr_count, hist_partner, hist_xi, hist_count, thread_p
             _clear_slot(hist_partner, hist_xi, i, q)
         for q in range(nbr_count[i]):
             partner = ids[nbr[i, q]]
+            hist_partner[i, q] = partner
             for h in range(old):
                 if thread_partner[tid, h] == partner:
-                    hist_partner[i, q] = partner
                     hist_xi[i, q, 0] = thread_xi[tid, h, 0]
                     hist_xi[i, q, 1] = thread_xi[tid, h, 1]
                     hist_xi[i, q, 2] = thread_xi[tid, h, 2]
@@ -282,8 +308,9 @@ def _align_loop(ids, nbr, nbr_count, hist_partner, hist_xi, hist_count, thread_p
 
 @_jit
 def align_history(st, n):
-    """Put each spring in the history slot of its neighbour: after this, slot q of row i holds the
-    spring with neighbour ``nbr[i, q]`` (partner id), or partner −1 and ξ = 0 when there is none.
+    """Put each spring in the history slot of its neighbour: after this, slot q of row i names
+    neighbour ``nbr[i, q]`` (partner id) and holds its spring, ξ = 0 when there is none (a zero
+    spring and no spring are the same contact law). The force loop then reads and writes ξ only.
 
     Springs are found by partner id, so any earlier layout of a row (aligned with an older list,
     or packed as :meth:`Engine.from_state` writes it) is accepted; springs of pairs no longer in
@@ -393,12 +420,36 @@ def _bounds_loop(pos, n):
 
 
 @_parallel
-def _cell_loop(pos, cell_of, n, lo0, lo1, lo2, inv_h, nx, ny, nz):
+def _cell_loop(pos, cell_of, ids, slot_of, drop, n, lo0, lo1, lo2, inv_h, nx, ny, nz):
     for i in prange(n):
         cx = min(int((pos[i, 0] - lo0) * inv_h), nx - 1)
         cy = min(int((pos[i, 1] - lo1) * inv_h), ny - 1)
         cz = min(int((pos[i, 2] - lo2) * inv_h), nz - 1)
         cell_of[i] = (cz * ny + cy) * nx + cx
+        if drop and slot_of[ids[i]] != i:  # removed: a cell past the last one
+            cell_of[i] = nx * ny * nz
+
+
+@_parallel
+def _wall_reach_loop(pos, species, wall_xi, wall_near, radius, margin, walls, wall_ids, n):
+    for i in prange(n):
+        reach = radius[species[i]] + margin
+        near = 0
+        for wall in range(len(wall_ids)):
+            if wall_clearance(wall, pos[i, 0], pos[i, 1], pos[i, 2], walls) < reach:
+                near |= 1 << wall
+            else:  # not touching (the last evaluation cleared it); cleared anyway, never read
+                for d in range(3):
+                    wall_xi[i, wall, d] = 0.0
+        wall_near[i] = near
+
+
+@_jit
+def find_walls_in_reach(st, p, n, margin):
+    """``wall_near``: bit w of slot i set when the clearance of wall w (:func:`wall_clearance`) is
+    below r_i + ``margin``, the distance a centre may still move before the next build (skin/2 at
+    a build; pass more, skin, between builds). The force loop visits only those walls."""
+    _wall_reach_loop(st.pos, st.species, st.wall_xi, st.wall_near, p.radius, margin, p.walls, p.wall_ids, n)
 
 
 @_parallel
@@ -441,15 +492,19 @@ def _neighbour_loop(pos, species, ids, cell_of, start, nbr, nbr_count, pos_ref, 
 
 
 @_jit
-def rebuild(st, p, n):
+def rebuild(st, p, n, drop=False):
     """Sort the particles by cell and rebuild the neighbour list.
 
     Cells are cubes of edge ≥ 2 r_max + skin over the particles' bounding box, numbered with x
-    fastest; a counting sort puts each cell's particles in consecutive slots. A pair (i, j) is a
-    neighbour when |x_i − x_j| < r_i + r_j + skin; it is listed once, in the row of the lower id.
-    The history rows are then aligned with the new list (:func:`align_history`). Returns the
-    largest neighbour count; when it exceeds the capacity the list is incomplete, the history is
-    left as it was, and the list must be rebuilt after growing it.
+    fastest; a counting sort puts each cell's particles in consecutive slots. With ``drop``, the
+    slots whose id no longer points to them (``slot_of`` set to −1: removed particles) are sorted
+    past the last cell and cut off: the live particles are then the first n − removed. A pair
+    (i, j) is a neighbour when |x_i − x_j| < r_i + r_j + skin; it is listed once, in the row of the
+    lower id. The walls within reach are marked (:func:`find_walls_in_reach`, with a margin of
+    twice the skin/2 a centre may move). The history rows are then aligned with the new list
+    (:func:`align_history`; springs of pairs not in it are dropped). Returns the largest
+    neighbour count; when it exceeds the capacity the list is incomplete, the history is left as
+    it was, and the list must be rebuilt after growing it.
     """
     lo0, lo1, lo2, hi0, hi1, hi2 = _bounds_loop(st.pos, n)
     max_cells = st.cell_fill.shape[0]
@@ -457,38 +512,41 @@ def rebuild(st, p, n):
     # a far outlier: coarser cells instead of a bigger table (sizes compared as floats, so that no
     # extent, however large, overflows an integer)
     while ((math.floor((hi0 - lo0) / h) + 1.0) * (math.floor((hi1 - lo1) / h) + 1.0)
-           * (math.floor((hi2 - lo2) / h) + 1.0)) > max_cells:
+           * (math.floor((hi2 - lo2) / h) + 1.0)) >= max_cells:  # (one more for the removed)
         h *= 1.25
     nx = int((hi0 - lo0) / h) + 1
     ny = int((hi1 - lo1) / h) + 1
     nz = int((hi2 - lo2) / h) + 1
     n_cells = nx * ny * nz
-    _cell_loop(st.pos, st.cell_of, n, lo0, lo1, lo2, 1.0 / h, nx, ny, nz)
+    _cell_loop(st.pos, st.cell_of, st.ids, st.slot_of, drop, n, lo0, lo1, lo2, 1.0 / h, nx, ny, nz)
+    sorted_cells = n_cells + 1 if drop else n_cells
 
     # Counting sort by cell (serial, O(N + cells)); stable, so a sorted state stays as it is.
     start = st.cell_start
     fill = st.cell_fill
     cell_of = st.cell_of
     order = st.order
-    for c in range(n_cells + 1):
+    for c in range(sorted_cells + 1):
         start[c] = 0
     for i in range(n):
         start[cell_of[i] + 1] += 1
-    for c in range(n_cells):
+    for c in range(sorted_cells):
         start[c + 1] += start[c]
-    for c in range(n_cells):
+    for c in range(sorted_cells):
         fill[c] = start[c]
     for i in range(n):
         c = cell_of[i]
         order[fill[c]] = i
         fill[c] += 1
     permute(st, n)
+    live = start[n_cells]
     st.layers[0] = nx * ny
     st.layers[1] = nz
     most = _neighbour_loop(st.pos, st.species, st.ids, st.cell_of, start, st.nbr, st.nbr_count, st.pos_ref,
-                           p.radius, p.skin, n, nx, ny, nz)
+                           p.radius, p.skin, live, nx, ny, nz)
+    find_walls_in_reach(st, p, live, p.skin)
     if most <= st.nbr.shape[1]:  # an incomplete list would drop springs: the caller grows it first
-        align_history(st, n)
+        align_history(st, live)
     return most
 
 
@@ -513,7 +571,7 @@ def advance(st, p, n, n_steps, workers):
             rebuilds += 1
             if rebuild(st, p, n) > st.nbr.shape[1]:
                 return NEIGHBOUR_OVERFLOW, step, rebuilds
-        compute_forces(st, p, n, True, workers)
+        compute_forces(st, p, n, True, workers, False)
         if below > 0 or step == n_steps - 1:
             half_kick(st, p, n)
             return (OUTLET if below > 0 else DONE), step + 1, rebuilds
@@ -680,15 +738,22 @@ class CpuBackend:
         return memory_bytes(self.arrays)
 
     # ---------------------------------------------------------------- stepping
-    def rebuild(self, by_id: bool = False) -> int:
+    def rebuild(self, by_id: bool = False, removed: np.ndarray | None = None) -> int:
+        """Rebuild (the slots in id order first with ``by_id``); with ``removed`` (ids), those
+        particles are cut off in the same sort. Returns the attempts (the rows grow between)."""
         a, n = self.arrays, self.n
         if by_id:
             a.order[:n] = np.argsort(a.ids[:n], kind="stable")
             permute(a, n)
+        drop = removed is not None
         attempts = 0
         while True:
-            most = rebuild(self.arrays, self.params, n)
+            most = rebuild(self.arrays, self.params, n, drop)
             attempts += 1
+            if drop:
+                self.arrays.slot_of[removed] = -1  # (the sort gave them slots past the live ones)
+                n = self.n = n - len(removed)
+                drop = False
             if most <= self.arrays.nbr.shape[1]:
                 return attempts
             self.arrays = grow_neighbours(self.arrays, int(most * 1.25) + 2)
@@ -710,7 +775,11 @@ class CpuBackend:
         return status, done, rebuilds
 
     def set_params(self, params: Params):
+        walls_changed = not np.array_equal(params.walls, self.params.walls)
         self.params = params
+        if walls_changed:  # a wall that appears (the hopper's lid): who can reach it? (each centre
+            # is within skin/2 of its place at the last build and moves less than skin/2 more)
+            find_walls_in_reach(self.arrays, params, self.n, 2.0 * params.skin)
 
     # ---------------------------------------------------------------- editing
     def _forget(self, ids: np.ndarray):
@@ -719,16 +788,10 @@ class CpuBackend:
         forget_contacts(self.arrays, self.n, forget)
 
     def remove(self, ids: np.ndarray) -> int:
-        a = self.arrays
-        slots = a.slot_of[ids]
-        self._forget(ids)
-        keep = np.ones(self.n, bool)
-        keep[slots] = False
-        a.order[: self.n] = np.r_[np.flatnonzero(keep), slots]  # the removed go last, then are cut off
-        permute(a, self.n)
-        a.slot_of[ids] = -1
-        self.n = int(keep.sum())
-        return self.rebuild() if self.n else 0
+        # Cut off in the rebuild's own sort, not moved last by a permutation of their own first
+        # (that moved every later slot and its history row); the alignment drops their springs.
+        self.arrays.slot_of[ids] = -1
+        return self.rebuild(removed=ids)
 
     def relocate(self, ids: np.ndarray, positions: np.ndarray, velocities: np.ndarray) -> int:
         a, p = self.arrays, self.params
@@ -754,7 +817,7 @@ class CpuBackend:
 
     def springs(self) -> tuple[np.ndarray, np.ndarray]:
         a, n = self.arrays, self.n
-        filled = a.hist_partner[:n] >= 0
+        filled = (a.hist_partner[:n] >= 0) & (a.hist_xi[:n] != 0.0).any(axis=2)
         pairs = np.stack([np.repeat(a.ids[:n], filled.sum(axis=1)), a.hist_partner[:n][filled]],
                          axis=1).astype(np.int64)
         order = np.lexsort((pairs[:, 1], pairs[:, 0]))

@@ -35,10 +35,11 @@ class Arrays(NamedTuple):
     scratch_i: np.ndarray    # (cap,) int32 permutation scratch
     slot_of: np.ndarray      # (n_ids,) int32 slot of each id, -1 once removed
     # contact history per slot, in the row of the pair's lower id, slot q = neighbour q
-    hist_partner: np.ndarray  # (cap, nbr_cap) int32 partner id (higher than the row's id), -1: no spring
-    hist_xi: np.ndarray       # (cap, nbr_cap, 3) tangential spring ξ as the lower id sees it (m), 0 if none
+    hist_partner: np.ndarray  # (cap, nbr_cap) int32 partner id (higher than the row's id), -1: none
+    hist_xi: np.ndarray       # (cap, nbr_cap, 3) tangential spring ξ as the lower id sees it (m), 0: none
     hist_count: np.ndarray    # (cap,) int32 slots in use (= nbr_count once aligned)
     wall_xi: np.ndarray       # (cap, walls in use, 3) tangential spring with each wall (m)
+    wall_near: np.ndarray     # (cap,) uint8: bit w set when wall w may be touched before the next build
     # neighbour list (half: each pair once, in the row of the lower id), sorted slots
     nbr: np.ndarray          # (cap, nbr_cap) int32
     nbr_count: np.ndarray    # (cap,) int32
@@ -92,6 +93,7 @@ def allocate(capacity: int, n_ids: int, nbr_cap: int, n_walls: int = N_WALLS) ->
         slot_of=np.full(n_ids, -1, i32),
         hist_partner=np.full((capacity, nbr_cap), -1, i32), hist_xi=np.zeros((capacity, nbr_cap, 3), f),
         hist_count=np.zeros(capacity, i32), wall_xi=np.zeros((capacity, n_walls, 3), f),
+        wall_near=np.zeros(capacity, np.uint8),
         nbr=np.zeros((capacity, nbr_cap), i32), nbr_count=np.zeros(capacity, i32),
         cell_start=np.zeros(max_cells + 1, i32), cell_fill=np.zeros(max_cells, i32), layers=np.zeros(2, np.int64),
         **thread_buffers(threads, nbr_cap),

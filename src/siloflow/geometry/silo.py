@@ -136,8 +136,37 @@ def compile_walls(jit, glue=None):
     return (glue or jit)(geometry)
 
 
+def compile_wall_clearance(jit):
+    """:func:`wall_clearance` compiled with ``jit``."""
+
+    def clearance(wall, x, y, z, walls):
+        """A lower bound of the distance (m) from the point (x, y, z) to wall ``wall``, that changes
+        by at most |Δx| when the point moves by Δx (inf when that wall is absent).
+
+        Cylinder: R_c − ρ; plate (or lid): |z|, the distance to its plane; cone: the distance to
+        its generating line in the meridian plane, |(ρ − R) u_z − z u_ρ|. Each is the distance to
+        a surface that contains the face (or, for R_c − ρ, its lower bound), so a sphere of radius
+        r whose centre has clearance c cannot touch that wall before it has moved c − r: a
+        backend skips the walls a particle cannot reach before its next neighbour-list build.
+        """
+        if wall == CYLINDER:
+            if walls[HAS_CYLINDER] != 0.0:
+                return walls[CYLINDER_RADIUS] - math.sqrt(x * x + y * y)
+        elif wall == PLATE:
+            if walls[HAS_PLATE] != 0.0:
+                return abs(z)
+        elif walls[HAS_CONE] != 0.0:
+            rise = walls[CONE_TOP_RADIUS] - walls[CONE_BOTTOM_RADIUS]
+            length = math.sqrt(rise * rise + walls[CONE_HEIGHT] * walls[CONE_HEIGHT])
+            return abs((math.sqrt(x * x + y * y) - walls[CONE_BOTTOM_RADIUS]) * walls[CONE_HEIGHT] - z * rise) / length
+        return math.inf
+
+    return jit(clearance)
+
+
 #: The same, as plain Python (for readers and tests).
 wall_geometry = compile_walls(lambda f: f)
+wall_clearance = compile_wall_clearance(lambda f: f)
 
 
 @dataclass(frozen=True)

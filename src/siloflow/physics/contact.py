@@ -111,9 +111,10 @@ def contact_force(nx, ny, nz, overlap, vrx, vry, vrz, xix, xiy, xiz,
             ftx *= cap
             fty *= cap
             ftz *= cap
-            sx = -ftx / k_t
-            sy = -fty / k_t
-            sz = -ftz / k_t
+            inv_k_t = -1.0 / k_t  # one division, not three (a sliding contact takes this branch)
+            sx = ftx * inv_k_t
+            sy = fty * inv_k_t
+            sz = ftz * inv_k_t
         else:
             ftx -= gamma_t * vtx
             fty -= gamma_t * vty
@@ -131,9 +132,10 @@ def contact_force(nx, ny, nz, overlap, vrx, vry, vrz, xix, xiy, xiz,
         fty *= cap
         ftz *= cap
         if k_t > 0.0:
-            sx = -(ftx + gamma_t * vtx) / k_t
-            sy = -(fty + gamma_t * vty) / k_t
-            sz = -(ftz + gamma_t * vtz) / k_t
+            inv_k_t = -1.0 / k_t  # (as above)
+            sx = (ftx + gamma_t * vtx) * inv_k_t
+            sy = (fty + gamma_t * vty) * inv_k_t
+            sz = (ftz + gamma_t * vtz) * inv_k_t
         else:
             sx = 0.0
             sy = 0.0

@@ -7,7 +7,10 @@ def advance_quaternion(q0, q1, q2, q3, wx, wy, wz, dt):
     """Rotate the unit quaternion q by ω (rad/s, space frame) held constant over dt.
 
     This is the exact solution of q̇ = ½ (0, ω) ⊗ q over the step, q ← exp(½ Δt (0, ω)) ⊗ q,
-    followed by renormalisation so that q stays a unit quaternion to rounding.
+    followed by renormalisation so that q stays a unit quaternion to rounding. The rotation keeps
+    |q| = 1 to rounding, so one Newton step for 1/|q|, q ← q (3 − |q|²)/2, renormalises it to
+    rounding as well (error O((|q|² − 1)²)), without the square root and divisions of q/|q|, the
+    cost of this function.
     Returns the new (q0, q1, q2, q3), q0 being the scalar part.
     """
     w2 = wx * wx + wy * wy + wz * wz
@@ -28,5 +31,5 @@ def advance_quaternion(q0, q1, q2, q3, wx, wy, wz, dt):
     n1 = r0 * q1 + r1 * q0 + r2 * q3 - r3 * q2
     n2 = r0 * q2 - r1 * q3 + r2 * q0 + r3 * q1
     n3 = r0 * q3 + r1 * q2 - r2 * q1 + r3 * q0
-    norm = math.sqrt(n0 * n0 + n1 * n1 + n2 * n2 + n3 * n3)
-    return n0 / norm, n1 / norm, n2 / norm, n3 / norm
+    scale = 1.5 - 0.5 * (n0 * n0 + n1 * n1 + n2 * n2 + n3 * n3)
+    return n0 * scale, n1 * scale, n2 * scale, n3 * scale

@@ -1,4 +1,4 @@
-"""The benchmark of :mod:`siloflow.experiments.bench` built and run in LIGGGHTS (3.8, ``mpirun``).
+"""The benchmark of :mod:`siloflow.bench.problem` built and run in LIGGGHTS (3.8, ``mpirun``).
 
 The same particles (each phase's bed, positions and velocities, read with ``read_data``), species
 masses, contact law and Δt, the same skin, the same walls and outlet:
@@ -29,8 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .bench import Bed, BenchProblem, hopper_bed, hopper_problem
-from .silo import RunError
+from .problem import Bed, BenchProblem, hopper_bed, hopper_problem
 
 ORIFICE_SEGMENTS = 96
 EXECUTABLES = ("liggghts", "lmp_auto", "lmp_serial")
@@ -38,6 +37,10 @@ EXECUTABLES = ("liggghts", "lmp_auto", "lmp_serial")
 
 class PeerMissing(RuntimeError):
     """LIGGGHTS or mpirun is not installed."""
+
+
+class PeerFailed(RuntimeError):
+    """LIGGGHTS ran but failed, or its log holds no timed run (one line)."""
 
 
 def find_liggghts() -> tuple[str, str]:
@@ -206,7 +209,7 @@ def parse_log(text: str, n_start: int) -> list[dict]:
 
 def _mpirun(folder: Path, name: str, ranks: int, timeout: float | None = None) -> str:
     """Run ``mpirun -np ranks liggghts -in in.NAME -log log.NAME`` in ``folder``; returns the log's
-    text, or raises RunError with LIGGGHTS's ERROR line."""
+    text, or raises PeerFailed with LIGGGHTS's ERROR line."""
     exe, mpirun = find_liggghts()
     env = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1", OMP_NUM_THREADS="1")
     # The screen output goes to a file: LIGGGHTS 3.8 under mpirun crashes with "-screen none".
@@ -220,7 +223,7 @@ def _mpirun(folder: Path, name: str, ranks: int, timeout: float | None = None) -
         screen_text = (folder / "screen.txt").read_text(errors="replace")
         error = next((line for line in (text + screen_text).splitlines() if "ERROR" in line),
                      f"exit status {result.returncode}")
-        raise RunError(f"LIGGGHTS failed in {folder}: {error.strip()}")
+        raise PeerFailed(f"LIGGGHTS failed in {folder}: {error.strip()}")
     return text
 
 
@@ -242,7 +245,7 @@ def run_liggghts(beds: dict[str, Bed], steps: int, directory: Path, ranks: int =
                                                       problem.species.count + 1))
         measured = parse_log(_mpirun(folder, "bench", ranks, timeout), bed.n)
         if len(measured) != 1:
-            raise RunError(f"LIGGGHTS log {folder / 'log.bench'}: no timed run of phase {phase!r} found")
+            raise PeerFailed(f"LIGGGHTS log {folder / 'log.bench'}: no timed run of phase {phase!r} found")
         rows.append(dict(measured[0], n=bed.n))
     return rows
 
@@ -332,8 +335,8 @@ def _hopper_liggghts(problem: BenchProblem, bed: Bed, steps: int, folder: Path, 
 
 def compare_hopper(n: int, steps: int, directory: Path, cache: Path | None = None, ranks: int = 2,
                    log=None) -> dict:
-    """Hertz–Mindlin in the hopper (:func:`siloflow.experiments.bench.hopper_problem`): ``steps``
-    steps from the same discharging bed (:func:`~siloflow.experiments.bench.hopper_bed`, no contact
+    """Hertz–Mindlin in the hopper (:func:`siloflow.bench.problem.hopper_problem`): ``steps``
+    steps from the same discharging bed (:func:`~siloflow.bench.problem.hopper_bed`, no contact
     history) in siloflow (its analytic cone) and in LIGGGHTS (``model hertz tangential history``,
     the cone and cylinder one STL mesh, in ``directory``). Returns both kinetic energies
     (translational + rotational, J) and the ids that left (siloflow: below the outlet; LIGGGHTS:

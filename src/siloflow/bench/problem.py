@@ -1,6 +1,6 @@
 """The fixed silo benchmark behind ``siloflow bench``: engine throughput on a dense settled bed.
 
-The problem (also built for LIGGGHTS by :mod:`siloflow.experiments.liggghts_peer`):
+The problem (also built for LIGGGHTS by :mod:`siloflow.bench.liggghts`):
 
 * the paper's 7 species (r_b = 1/64 m down to 9/16 r_b, equal number fractions, ρ = 7520 kg/m³);
 * a silo of radius 16 r_b, flat bottom at z = 0, orifice 5 r_b, particles leave 10 r_b below it;
@@ -24,15 +24,13 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
-import resource
-import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from ..engine import Engine, resolve_device
+from ..engine import Engine
 from ..geometry import Silo
 from ..physics import Material, SpeciesTable
 from ..physics.parameters import ContactTable
@@ -277,101 +275,3 @@ def benchmark_beds(n: int, phases=PHASES, cache: Path | None = None, seed: int =
     """The bed each phase starts from."""
     make = {"settled bed": settled_bed, "discharge": discharging_bed}
     return {phase: make[phase](n, cache, seed, threads, log, device) for phase in phases}
-
-
-def _kinetic(engine: Engine) -> float:
-    e = engine.energy()
-    return e["kinetic_translational"] + e["kinetic_rotational"]
-
-
-def _peak_rss_mib() -> float:
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-
-
-def time_steps(engine: Engine, steps: int, chunk: int) -> tuple[float, float, int, int]:
-    """Run ``steps`` steps in calls of ``chunk``; returns (PSPS, wall s, rebuilds, particles at the end).
-    Particle-steps count each call's particles as the mean of its start and end."""
-    rebuilds = engine.rebuilds
-    particle_steps = 0.0
-    start = time.perf_counter()
-    for _ in range(max(steps // chunk, 1)):
-        n = engine.n
-        engine.step(chunk)
-        particle_steps += chunk * (n + engine.n) / 2
-    wall = time.perf_counter() - start
-    return particle_steps / wall, wall, engine.rebuilds - rebuilds, engine.n
-
-
-def run_siloflow(beds: dict[str, Bed], steps: int, threads: int | None = None, device: str = "cpu") -> list[dict]:
-    """Time ``steps`` steps from each phase's bed; one result row per phase (see :func:`run_bench`)."""
-    problem = BenchProblem.standard()
-    rows = []
-    for phase, bed in beds.items():
-        engine = problem.engine(bed, threads, device=device)
-        engine.step(10)  # compilation (from the on-disk cache after the first run) and the first rebuild
-        n0 = engine.n
-        contacts = 2 * len(engine.contacts().pairs) / n0
-        psps, wall, rebuilds, n_end = time_steps(engine, steps, chunk=max(steps // 10, 1))
-        rows.append(dict(code="siloflow", device=engine.device, phase=phase, n=bed.n, psps=psps, wall_s=wall,
-                         steps=steps, rebuilds=rebuilds, particles=(n0 + n_end) / 2, particles_end=n_end,
-                         workers=engine.threads_used, contacts_per_particle=contacts,
-                         kinetic_energy=_kinetic(engine), memory_mib=engine.memory_bytes / 2**20,
-                         peak_rss_mib=_peak_rss_mib()))
-    return rows
-
-
-def run_bench(sizes=SIZES, steps: int = 2000, threads: int | None = None, peer: str | None = None,
-              repeats: int = 1, phases=PHASES, cache: Path | None = None, workdir: Path | None = None,
-              ranks: int = 2, log=None, on_row=None, device: str = "cpu") -> list[dict]:
-    """Time siloflow (and the peer) on each size: per repeat, siloflow's phases, then the peer's
-    from the same beds, so that the two codes alternate. Returns every row (also passed to ``on_row``
-    as it is measured); :func:`ratios` sums them up.
-
-    ``peer``: None or "liggghts" (:func:`siloflow.experiments.liggghts_peer.run_liggghts`, run in
-    ``workdir``/liggghts-N with ``mpirun -np ranks``). Raises PeerMissing before any timing when
-    the peer is not installed. ``device``: where siloflow runs (and settles the beds it makes).
-    """
-    for name, value in (("steps", steps), ("repeats", repeats)):
-        if int(value) != value or value < 1:
-            raise ValueError(f"bench: {name} = {value!r} must be a positive integer")
-    bad = [p for p in phases if p not in PHASES]
-    if bad:
-        raise ValueError(f"bench: phase {bad[0]!r} is not one of {', '.join(PHASES)}")
-    if peer not in (None, "liggghts"):
-        raise ValueError(f"bench: peer {peer!r} is not known (liggghts)")
-    device = resolve_device(device)
-    if peer:
-        from .liggghts_peer import find_liggghts, run_liggghts  # (it imports this module)
-        find_liggghts()
-    rows = []
-    with tempfile.TemporaryDirectory(prefix="siloflow-bench-") as scratch:
-        base = Path(workdir) if workdir is not None else Path(scratch)
-        for n in sizes:
-            beds = benchmark_beds(n, phases, cache, threads=threads, log=log, device=device)
-            for repeat in range(repeats):
-                measured = run_siloflow(beds, steps, threads, device)
-                if peer:
-                    measured += run_liggghts(beds, steps, base / f"liggghts-{n}", ranks)
-                for row in measured:
-                    row.update(size=n, repeat=repeat)
-                    rows.append(row)
-                    if on_row:
-                        on_row(row)
-    return rows
-
-
-def ratios(rows: list[dict]) -> list[dict]:
-    """Per size (the N asked for; a discharge bed holds a few particles less) and phase: the
-    median PSPS of each code over the repeats and siloflow / peer."""
-    out = []
-    for n in sorted({r["size"] for r in rows}):
-        for phase in PHASES:
-            sel = [r for r in rows if r["size"] == n and r["phase"] == phase]
-            median = {code: float(np.median([r["psps"] for r in sel if r["code"] == code]))
-                      for code in sorted({r["code"] for r in sel})}
-            peers = [c for c in median if c != "siloflow"]
-            if "siloflow" in median and peers:
-                out.append(dict(kind="ratio", n=n, phase=phase, siloflow_psps=median["siloflow"],
-                                peer=peers[0], peer_psps=median[peers[0]],
-                                ratio=median["siloflow"] / median[peers[0]]))
-    return out
