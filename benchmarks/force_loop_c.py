@@ -79,7 +79,8 @@ def main(argv=None):
     a, b = copy_state(st), copy_state(st)
     cpu.compute_forces(a, p, n, True, 1)
     force_c, torque_c = np.zeros((n, 3)), np.zeros((n, 3))
-    touching = c_forces(lib := compile_c(Path(tempfile.mkdtemp())), b, p, n, gravity, force_c, torque_c)
+    lib = compile_c(Path(tempfile.mkdtemp()))
+    touching = c_forces(lib, b, p, n, gravity, force_c, torque_c)
     scale = np.abs(a.force[:n]).max()
     print(f"N = {n:,} ({args.phase}): {touching:,} touching pairs ({2 * touching / n:.2f} contacts per particle), "
           f"{int(st.nbr_count[:n].sum()):,} neighbour slots ({st.nbr_count[:n].mean():.2f} per particle)")

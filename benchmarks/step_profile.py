@@ -16,7 +16,6 @@ import argparse
 import time
 
 import numba
-import numpy as np
 
 from siloflow.bench import BenchProblem, benchmark_beds
 from siloflow.engine import cpu

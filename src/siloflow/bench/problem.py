@@ -243,7 +243,6 @@ def hopper_problem() -> BenchProblem:
     (Y = 120 MPa, ν = 0.3, e = 0.88, μ = 0.5 for pairs and walls), Δt = 1e-5 s (t_c/84 at V_c):
     the problem siloflow and LIGGGHTS's `hertz` run side by side (:func:`hopper_bed`)."""
     flat = BenchProblem.standard()
-    r_b = flat.big_radius
     material = Material(contact_model="hertz_mindlin", youngs_modulus=1.2e8, poisson_ratio=0.3, restitution=0.88,
                         friction=0.5)
     walls = dataclasses.replace(flat.walls, hopper_half_angle=30.0)

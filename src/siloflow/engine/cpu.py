@@ -745,18 +745,16 @@ class CpuBackend:
         if by_id:
             a.order[:n] = np.argsort(a.ids[:n], kind="stable")
             permute(a, n)
-        drop = removed is not None
-        attempts = 0
-        while True:
-            most = rebuild(self.arrays, self.params, n, drop)
-            attempts += 1
-            if drop:
-                self.arrays.slot_of[removed] = -1  # (the sort gave them slots past the live ones)
-                n = self.n = n - len(removed)
-                drop = False
-            if most <= self.arrays.nbr.shape[1]:
-                return attempts
+        most = rebuild(a, self.params, n, removed is not None)
+        if removed is not None:
+            a.slot_of[removed] = -1  # (the sort gave them slots past the live ones)
+            self.n = n - len(removed)
+        attempts = 1
+        while most > self.arrays.nbr.shape[1]:
             self.arrays = grow_neighbours(self.arrays, int(most * 1.25) + 2)
+            most = rebuild(self.arrays, self.params, self.n)
+            attempts += 1
+        return attempts
 
     def compute_forces(self, update_history: bool, threads: int):
         numba.set_num_threads(threads)
