@@ -20,6 +20,8 @@ import numba
 from siloflow.bench import BenchProblem, benchmark_beds
 from siloflow.engine import cpu
 
+WARM_UP = 5  # steps run before the timing starts
+
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -40,11 +42,14 @@ def main(argv=None):
     spent = dict(kick_drift=0.0, rebuild=0.0, forces=0.0, removal=0.0, half_kick=0.0)
     rebuilds, particle_steps, slots, pairs = 0, 0, 0, 0
     clock = time.perf_counter
-    start = clock()
-    for step in range(args.steps):
+    for step in range(-WARM_UP, args.steps):  # the first calls compile the kernels called here
+        if step == 0:
+            spent = dict.fromkeys(spent, 0.0)
+            rebuilds, particle_steps, slots, pairs = 0, 0, 0, 0
+            start = clock()
         n = backend.n
         t0 = clock()
-        max_disp2, below, _ = cpu.kick_drift(st, p, n, 2 if step else 1)
+        max_disp2, below, _ = cpu.kick_drift(st, p, n, 2 if step > -WARM_UP else 1)
         t1 = clock()
         if max_disp2 > skin2:
             cpu.rebuild(st, p, n)
