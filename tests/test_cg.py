@@ -6,14 +6,15 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import xarray as xr
 from scipy.integrate import quad
 from scipy.special import ive
 
-from siloflow.cg import (Accumulator, AxisymmetricGrid, CartesianGrid, Frame, Kernel, coarse_grain, derive, parse_grid,
-                         parse_length)
+from siloflow.cg import (AxisymmetricGrid, CartesianGrid, Fields, Frame, Gaussian, Lucy, coarse_grain, derive,
+                         make_kernel, parse_grid)
+from siloflow.cli import parse_length
 from siloflow.cg.fields import accumulate_frame
-from siloflow.cg.kernels import quadrature_table, ring_moments, scaled_bessel_i012, segment_integral
+from siloflow.cg.kernels import (SERIES_CELLS, SERIES_TERMS, _g_values, quadrature_table, ring_moments, scaled_bessel_i012,
+                                 segment_integral, series_table)
 
 from reference import cg as ref
 
@@ -59,7 +60,7 @@ def _relative(a, b):
 
 @pytest.mark.parametrize("name,cutoff", [("gaussian", 3.0), ("gaussian", 4.0), ("gaussian", 6.0), ("lucy", None)])
 def test_kernel_normalised_over_its_truncated_support(name, cutoff):
-    kernel = Kernel(name, 0.004, cutoff)
+    kernel = make_kernel(name, 0.004, cutoff)
     phi = ref.kernel_function(name, kernel.width, kernel.cutoff)
     assert kernel.amplitude == pytest.approx(float(phi(np.array(0.0))), rel=1e-12)
     d = np.linspace(0, 1.2 * kernel.support, 57)
@@ -71,20 +72,21 @@ def test_kernel_normalised_over_its_truncated_support(name, cutoff):
 
 def test_bad_kernels_are_refused():
     with pytest.raises(ValueError, match="'cosine'"):
-        Kernel("cosine", 1.0)
+        make_kernel("cosine", 1.0)
     with pytest.raises(ValueError, match="-1"):
-        Kernel("gaussian", -1.0)
+        Gaussian(-1.0)
     with pytest.raises(ValueError, match="0.5"):
-        Kernel("gaussian", 1.0, 0.5)
+        Gaussian(1.0, 0.5)
     with pytest.raises(ValueError, match="cutoff 3"):
-        Kernel("lucy", 1.0, 3.0)
+        make_kernel("lucy", 1.0, 3.0)
+    assert make_kernel("lucy", 1.0) == Lucy(1.0) and make_kernel("gaussian", 1.0, 5) == Gaussian(1.0, 5.0) != Lucy(1.0)
 
 
 @pytest.mark.parametrize("name", ["gaussian", "lucy"])
 def test_line_integral_against_a_fine_trapezoid(rng, name):
     """ψ along random branches (pair- and wall-sized) at random points near them. The reference's
     trapezoid (4001 samples) errs by ≲ (jump at the cutoff) × Δs ≈ 1e-8 of the peak."""
-    kernel = Kernel(name, 0.003)
+    kernel = make_kernel(name, 0.003)
     phi = ref.kernel_function(name, kernel.width, kernel.cutoff)
     nodes, weights = quadrature_table()
     for _ in range(20):
@@ -96,6 +98,20 @@ def test_line_integral_against_a_fine_trapezoid(rng, name):
         assert np.abs(np.array(got) - expected).max() < (1e-7 if name == "gaussian" else 1e-6) * kernel.amplitude
 
 
+def test_series_table_gives_the_ring_integrals_g_m():
+    """g_m(F) = e^F ∫₀¹ u^(2m) e^(−Fu²) du from the tabulated Taylor polynomials, across every cell."""
+    table = series_table(4.0)
+    f = np.linspace(0.0, 8.0, 97)
+    cell = np.minimum((f * SERIES_CELLS).astype(int), table.shape[0] - 1)
+    delta = f - (cell + 0.5) / SERIES_CELLS
+    got = np.einsum("fmk,fk->fm", table[cell], delta[:, None] ** np.arange(table.shape[2]))
+    for m in (0, 1, 5, SERIES_TERMS - 1):
+        expected = [math.exp(x) * quad(lambda u: u ** (2 * m) * math.exp(-x * u * u), 0, 1, epsabs=0, epsrel=1e-13)[0]
+                    for x in f]
+        np.testing.assert_allclose(got[:, m], expected, rtol=1e-13)
+    np.testing.assert_allclose(_g_values(f, 3)[:, 0], got[:, 0], rtol=1e-13)
+
+
 def test_scaled_bessel_series_matches_scipy():
     for k in [0.0, 1e-8, 0.3, 1.0, 4.0, 9.0, 25.0]:
         np.testing.assert_allclose(scaled_bessel_i012(k), [ive(0, k), ive(1, k), ive(2, k)], rtol=1e-13, atol=1e-300)
@@ -103,15 +119,17 @@ def test_scaled_bessel_series_matches_scipy():
 
 @pytest.mark.parametrize("name,cutoff", [("gaussian", 4.0), ("gaussian", 6.0), ("lucy", None)])
 def test_ring_moments_against_adaptive_quadrature(rng, name, cutoff):
-    """Cut rings (Gauss–Legendre) and whole rings (Bessel closed form) against scipy's quad."""
-    kernel = Kernel(name, 0.004, cutoff)
+    """Cut rings (the series away from the axis, Gauss–Legendre near it) and whole rings (Bessel
+    closed form) against scipy's quad."""
+    kernel = make_kernel(name, 0.004, cutoff)
     kind, w, h, amplitude = kernel.params()
-    nodes, weights = quadrature_table()
     phi = ref.kernel_function(name, w, kernel.cutoff)
     cases = [(0.0, 0.01, 0.003), (0.002, 0.001, 0.004), (0.02, 0.021, 0.001), (0.05, 0.05, 0.0)]
     cases += [tuple(x) for x in rng.uniform([0, 0, -h], [3 * h, 3 * h, h], (12, 3))]
+    far = rng.uniform(2 * h, 40 * h, 12)  # cut rings away from the axis: the series
+    cases += [(r, r + d, dz) for r, d, dz in zip(far, rng.uniform(-h, h, 12), rng.uniform(-h, h, 12))]
     for r, rho, dz in cases:
-        got = ring_moments(kind, w, h, amplitude, r, rho, dz, nodes, weights)
+        got = ring_moments(kind, w, h, amplitude, r, rho, dz, *kernel.tables())
         for n in range(3):
             f = lambda t: float(phi(np.array(math.sqrt(max(r * r + rho * rho - 2 * r * rho * math.cos(t) + dz * dz, 0)))))
             edge = math.acos(np.clip((r * r + rho * rho + dz * dz - h * h) / (2 * r * rho), -1, 1)) if r * rho else math.pi
@@ -127,7 +145,7 @@ def test_integrals_give_mass_momentum_and_virial(rng):
     jumps by e^(−18) at its edge and the midpoint sum over a grid of spacing w/2 is exact to ~1e-8
     for a smooth Gaussian, so 1e-7 relative is a tight bound."""
     frame = random_frame(rng)
-    kernel = Kernel("gaussian", 0.004, 6.0)
+    kernel = Gaussian(0.004, 6.0)
     grid = covering_grid(kernel, 0.5 * kernel.width)
     ds = coarse_grain(frame, grid, kernel)
     dV = 0.5**3 * kernel.width**3
@@ -146,7 +164,7 @@ def test_divergence_of_contact_stress_balances_contact_forces(rng):
     step δ = w/40, c = 5: truncation error ~ (δ/w)⁴ ≈ 4e-7 of the scale. The kernel jumps by
     e^(−12.5) at its edge; points whose stencil crosses an edge are not used."""
     frame = random_frame(rng, n=60)
-    kernel = Kernel("gaussian", 0.004, 5.0)
+    kernel = Gaussian(0.004, 5.0)
     h, delta = kernel.support, kernel.width / 40
     start, vector, _ = frame.branches()
     force = frame.contact_force()
@@ -179,7 +197,7 @@ def test_divergence_of_contact_stress_balances_contact_forces(rng):
 
 def test_species_fields_sum_to_the_totals(rng):
     frame = random_frame(rng)
-    kernel = Kernel("gaussian", 0.005)
+    kernel = Gaussian(0.005)
     for grid in (AxisymmetricGrid(r=np.linspace(0, CYLINDER, 12), z=np.linspace(0, 0.05, 9)),
                  CartesianGrid(x=np.linspace(-0.04, 0.04, 7), y=np.linspace(-0.04, 0.04, 6), z=np.linspace(0, 0.05, 5))):
         ds = coarse_grain(frame, grid, kernel)
@@ -205,7 +223,7 @@ def test_rigid_translation_has_no_kinetic_stress(rng):
                                           z=np.linspace(0, 0.05, 7)), [0.3, -0.2, -1.1]),
                            (AxisymmetricGrid(r=np.linspace(0, CYLINDER, 10), z=np.linspace(0, 0.05, 8)), [0, 0, -1.1])):
         moving = Frame(**{**frame.__dict__, "velocity": np.tile(velocity, (n, 1))})
-        ds = coarse_grain(moving, grid, Kernel("gaussian", 0.005))
+        ds = coarse_grain(moving, grid, Gaussian(0.005))
         scale = float(ds.momentum_flux.max())
         assert float(np.abs(ds.kinetic_stress).max()) < 1e-12 * scale
         assert float(np.abs(ds.partial_kinetic_stress).max()) < 1e-12 * scale
@@ -218,7 +236,7 @@ def test_rigid_translation_has_no_kinetic_stress(rng):
 @pytest.mark.parametrize("name", ["gaussian", "lucy"])
 def test_cartesian_fields_equal_brute_force(rng, name):
     frame = random_frame(rng, n=50)
-    kernel = Kernel(name, 0.004)
+    kernel = make_kernel(name, 0.004)
     grid = CartesianGrid(x=np.linspace(-0.04, 0.04, 5), y=np.linspace(-0.03, 0.035, 4), z=np.linspace(0.0, 0.05, 6))
     channels, _ = accumulate_frame(frame, grid, kernel, species_resolved=False)
     points = np.stack(np.meshgrid(grid.x, grid.y, grid.z, indexing="ij"), -1).reshape(-1, 3)
@@ -243,7 +261,7 @@ def test_axisymmetric_fields_equal_ring_averages(rng, name, cutoff):
     with 32768), so the reference uses c = 6 (jump e^(−18)) and Lucy's kernel (no jump); the
     moments of cut rings at c = 4 are checked against adaptive quadrature above."""
     frame = random_frame(rng, n=70)
-    kernel = Kernel(name, 0.005, cutoff)
+    kernel = make_kernel(name, 0.005, cutoff)
     grid = AxisymmetricGrid(r=np.array([0.0, 0.02, CYLINDER - 0.002]), z=np.array([0.012, 0.03]))
     channels, _ = accumulate_frame(frame, grid, kernel, species_resolved=False)
     phi = ref.kernel_function(name, kernel.width, kernel.cutoff)
@@ -263,11 +281,11 @@ def test_axisymmetric_fields_equal_ring_averages(rng, name, cutoff):
 def test_time_average_forms_kinetic_stress_from_averaged_fields(rng):
     frames = [random_frame(np.random.default_rng(seed)) for seed in (1, 2, 3, 4)]
     grid = AxisymmetricGrid(r=np.linspace(0, CYLINDER, 8), z=np.linspace(0, 0.05, 7))
-    kernel = Kernel("gaussian", 0.006)
-    acc = Accumulator(grid, kernel, RADII, expected=4, blocks=2)
+    kernel = Gaussian(0.006)
+    fields = Fields(grid, kernel)
     for f in frames:
-        acc.add(f)
-    ds = acc.dataset()
+        assert fields.compute(f, reset=False) is fields
+    ds = fields.dataset(blocks=2)
     primaries = [accumulate_frame(f, grid, kernel) for f in frames]
     mean = derive(sum(p[0] for p in primaries) / 4, sum(p[1] for p in primaries) / 4, RADII)
     np.testing.assert_allclose(ds.kinetic_stress.values, mean["kinetic_stress"], rtol=1e-12, atol=1e-12)
@@ -276,11 +294,77 @@ def test_time_average_forms_kinetic_stress_from_averaged_fields(rng):
     spread = np.abs(blocks[0]["density"] - blocks[1]["density"]) / 2  # std (ddof 1) of two / √2
     np.testing.assert_allclose(ds.density_uncertainty.values, spread, rtol=1e-10, atol=1e-12)
     assert ds.attrs["snapshots"] == 4 and ds.attrs["blocks"] == 2
-    with pytest.raises(ValueError, match="more frames"):
-        acc.add(frames[0])
     huge = CartesianGrid(x=np.arange(400.0), y=np.arange(400.0), z=np.arange(400.0))
     with pytest.raises(ValueError, match="xyz:400x400x400 .* GiB"):
-        Accumulator(huge, kernel, RADII, expected=4, blocks=2)
+        Fields(huge, kernel)
+
+
+def test_fields_accumulate_reset_and_refuse_to_be_read_before_a_compute(rng):
+    """compute() returns the object; reset=False adds frames, reset=True starts again; the results
+    are read-only and refused before any compute; the block count is chosen when they are read."""
+    frames = [random_frame(np.random.default_rng(seed)) for seed in (5, 6, 7, 8, 9, 10)]
+    grid = AxisymmetricGrid(r=np.linspace(0, CYLINDER, 6), z=np.linspace(0, 0.05, 5))
+    fields = Fields(grid, Gaussian(0.006))
+    for name in ("density", "kinetic_pressure", "partial_kinetic_stress", "species_radius"):
+        with pytest.raises(RuntimeError, match=f"{name} cannot be read before compute"):
+            getattr(fields, name)
+    with pytest.raises(RuntimeError, match="before compute"):
+        fields.dataset()
+    single = [accumulate_frame(f, grid, fields.kernel) for f in frames]
+    fields.compute(frames[0])
+    np.testing.assert_allclose(fields.density, single[0][0][..., 0], rtol=1e-13)
+    for f in frames[1:]:
+        fields.compute(f, reset=False)
+    assert fields.frames == 6 and fields.times == tuple(f.time for f in frames)
+    np.testing.assert_allclose(fields.density, sum(c[..., 0] for c, _ in single) / 6, rtol=1e-13)
+    with pytest.raises(ValueError, match="read-only"):
+        fields.density[0, 0] = 1.0
+    np.testing.assert_allclose(fields.species_mass, frames[0].species_mass, rtol=1e-12)
+    # the block count is chosen here, not when the object was made: 2 blocks of 3, then 3 of 2
+    for blocks in (2, 3):
+        ds = fields.dataset(blocks=blocks)
+        size = 6 // blocks
+        means = [sum(single[k][0][..., 0] for k in range(b * size, (b + 1) * size)) / size for b in range(blocks)]
+        expected = np.std(means, axis=0, ddof=1) / math.sqrt(blocks)
+        np.testing.assert_allclose(ds.density_uncertainty.values, expected, rtol=1e-9, atol=1e-12)
+        assert ds.attrs["blocks"] == blocks and ds.attrs["block_frames"] == [size] * blocks
+    assert fields.dataset(blocks=50).attrs["blocks"] == 6  # at most one block per frame
+    fields.compute(frames[3])  # reset=True: only this frame
+    assert fields.frames == 1
+    np.testing.assert_allclose(fields.density, single[3][0][..., 0], rtol=1e-13)
+    assert "density_uncertainty" not in fields.dataset()
+    other = Frame(**{**frames[0].__dict__, "species_radius": RADII[::-1].copy()})
+    with pytest.raises(ValueError, match="species radii"):
+        fields.compute(other, reset=False)
+    with pytest.raises(ValueError, match="blocks"):
+        fields.dataset(blocks=0)
+
+
+def test_fields_sum_neighbouring_frames_past_the_memory_limit(rng):
+    """Past ``memory_limit`` the frames held are summed in pairs: the mean is unchanged and the
+    blocks are made of the pairs."""
+    frames = [random_frame(np.random.default_rng(seed)) for seed in range(11, 16)]
+    grid = AxisymmetricGrid(r=np.linspace(0, CYLINDER, 5), z=np.linspace(0, 0.05, 4))
+    kernel = Gaussian(0.006)
+    unlimited, limited = Fields(grid, kernel), Fields(grid, kernel, memory_limit=3 * 8 * 20 * (26 + 7 * 14))
+    for f in frames:
+        unlimited.compute(f, reset=False)
+        limited.compute(f, reset=False)
+    np.testing.assert_allclose(limited.kinetic_stress, unlimited.kinetic_stress, rtol=1e-12, atol=1e-12)
+    assert limited.dataset(blocks=5).attrs["block_frames"] == [2, 2, 1]  # merged when a fourth frame came
+    assert unlimited.dataset(blocks=5).attrs["block_frames"] == [1] * 5
+
+
+def test_frames_carry_their_species_masses(rng):
+    frame = random_frame(rng)
+    masses = 7520 * 4 / 3 * np.pi * RADII**3
+    np.testing.assert_allclose(frame.species_mass[np.unique(frame.species)], masses[np.unique(frame.species)], rtol=1e-12)
+    by_species = Frame(**{**frame.__dict__, "mass": None, "species_mass": masses})
+    np.testing.assert_allclose(by_species.mass, frame.mass, rtol=1e-12)
+    with pytest.raises(ValueError, match="species_mass"):
+        Frame(**{**frame.__dict__, "mass": None, "species_mass": None})
+    with pytest.raises(ValueError, match="7 species"):
+        Frame(**{**frame.__dict__, "species": frame.species + 7})
 
 
 def test_length_and_grid_parsing():

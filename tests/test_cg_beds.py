@@ -22,7 +22,7 @@ from conftest import gas_in_cylinder
 from scipy.special import erf
 
 import siloflow as sf
-from siloflow.cg import CartesianGrid, Kernel, coarse_grain, frame_from_snapshot, open_liggghts, open_run, parse_grid
+from siloflow.cg import CartesianGrid, Gaussian, coarse_grain, frame_from_snapshot, open_liggghts, open_run, parse_grid
 from siloflow.cli import main
 from siloflow.experiments.silo import snapshot_arrays
 from siloflow.io import SnapshotWriter, read_liggghts, read_snapshot
@@ -74,7 +74,7 @@ def siloflow_bed(tmp_path_factory):
     for k, phase in enumerate(["settle_polydisperse", "discharge", "discharge", "discharge"]):
         writer.append(engine.time + 0.1 * k, engine.steps + k, phase, particles, **tables)
     snapshot = read_snapshot(directory / "snapshots", -1)
-    frame = frame_from_snapshot(snapshot, masses[snapshot.species], species.radius)
+    frame = frame_from_snapshot(snapshot, masses, species.radius)
     return directory, frame, cylinder
 
 
@@ -82,7 +82,7 @@ def siloflow_bed(tmp_path_factory):
 def liggghts_bed():
     snapshot, mass = read_liggghts(LIGGGHTS / "bed.dump", LIGGGHTS / "pairs.dump", LIGGGHTS / "walls.dump")
     radii = np.array([snapshot.radius[snapshot.species == s].mean() for s in range(snapshot.species.max() + 1)])
-    return frame_from_snapshot(snapshot, mass, radii), 0.05
+    return frame_from_snapshot(snapshot, None, radii, mass=mass), 0.05
 
 
 @pytest.mark.parametrize("bed", ["siloflow_bed", "liggghts_bed"])
@@ -91,7 +91,7 @@ def test_settled_bed_carries_its_weight(request, bed):
     force = frame.contact_force()
     imbalance = np.abs(force[:, 2] - frame.mass * G).sum() / (frame.mass.sum() * G)
     assert imbalance < 2e-2  # the bed is static: contacts carry each particle's weight
-    kernel = Kernel("gaussian", 0.6 * frame.radius.max(), 5.0)
+    kernel = Gaussian(0.6 * frame.radius.max(), 5.0)
     h = kernel.support
     top = float(frame.position[:, 2].max())
     planes = np.linspace(0.15 * top, 0.85 * top, 5)
@@ -115,7 +115,7 @@ def test_static_packing_is_compressed(request, bed):
     frame, cylinder = request.getfixturevalue(bed)[-2:]
     top = float(frame.position[:, 2].max())
     grid = parse_grid("rz:12x20", cylinder, (0.0, top), 1.0)
-    ds = coarse_grain(frame, grid, Kernel("gaussian", 0.5 * frame.radius.max()))
+    ds = coarse_grain(frame, grid, Gaussian(0.5 * frame.radius.max()))
     inside = (ds.solid_fraction > 0.3) & (ds.z < 0.8 * top)
     assert int(inside.sum()) > 20
     assert float(ds.contact_pressure.where(inside).min()) > 0
@@ -138,7 +138,7 @@ def test_liggghts_reader_gives_the_fields_of_the_dump(liggghts_bed):
         wall_index = np.array([row[int(p)] for p in walls[:, 8]])
         wall_force, wall_point = walls[:, 9:12], walls[:, 0:3]
 
-    kernel = Kernel("gaussian", 0.005)
+    kernel = Gaussian(0.005)
     grid = CartesianGrid(x=np.linspace(-0.045, 0.045, 7), y=np.array([0.0, 0.012]), z=np.linspace(0.005, 0.07, 6))
     ds = coarse_grain(frame, grid, kernel, species_resolved=False)
     points = np.stack(np.meshgrid(grid.x, grid.y, grid.z, indexing="ij"), -1).reshape(-1, 3)
@@ -172,7 +172,8 @@ def test_cg_command_on_a_run_and_on_liggghts_dumps(siloflow_bed, tmp_path, capsy
     for bad, words in ((["--width=-2rb"], "'-2rb'"), (["--width", "1rb", "--grid", "polar"], "'polar'"),
                        (["--width", "1rb", "--t-min", "5"], "no discharge snapshot"),
                        (["--width", "1rb", "--phase", "gas"], "'gas'"), (["--width", "1rb", "--cutoff", "0.1"], "0.1"),
-                       (["--width", "1rb", "--blocks", "0"], "0"), (["--width", "1rb", "--kernel", "lucy", "--cutoff", "3"], "3")):
+                       (["--width", "1rb", "--blocks", "0"], "0"), (["--width", "1rb", "--kernel", "lucy", "--cutoff", "3"], "3"),
+                       (["--width", "1rb", "--spacing", "-1rb"], "--spacing '-1rb'")):
         assert main(["cg", str(directory), *bad, "--out", str(tmp_path / "x.nc")]) == 2, bad
         err = capsys.readouterr().err
         assert words in err and err.count("\n") == 1, err
@@ -185,3 +186,6 @@ def test_cg_command_on_a_run_and_on_liggghts_dumps(siloflow_bed, tmp_path, capsy
     lig = xr.open_dataset(out, engine="h5netcdf")
     assert lig.density.dims == ("x", "y", "z") and float(lig.contact_pressure.max()) > 0
     assert open_liggghts(LIGGGHTS / "bed.dump", timestep=1e-5).times == pytest.approx([2.0])
+    spaced = tmp_path / "spaced.nc"  # a grid without counts takes its spacing from --spacing
+    assert main(["cg", str(directory), "--width", "0.5rb", "--spacing", "2rb", "--out", str(spaced), "--plain"]) == 0
+    assert xr.open_dataset(spaced, engine="h5netcdf").sizes["r"] == round(cylinder / (2 * r_b))

@@ -7,6 +7,7 @@ import contextlib
 import json
 import math
 import os
+import re
 import sys
 import time
 import warnings
@@ -239,7 +240,7 @@ def _cmd_export(args) -> int:
 
 
 def _cmd_cg(args) -> int:
-    from .cg import coarse_grain_source, open_liggghts, open_run, parse_length, write_fields
+    from .cg import coarse_grain_source, make_kernel, open_liggghts, open_run, suggested_spacing, write_fields
 
     if args.pairs or args.walls or is_liggghts_dump(args.source):
         source = open_liggghts(args.source, args.pairs, args.walls, args.timestep, args.t_min, args.t_max,
@@ -250,6 +251,9 @@ def _cmd_cg(args) -> int:
     if width > 2 * source.cylinder_radius:
         raise RunError(f"--width {args.width}: w = {width:.4g} m is wider than the silo (R_c = "
                        f"{source.cylinder_radius:.4g} m); a field that smooth is one number")
+    kernel = make_kernel(args.kernel, width, args.cutoff)
+    spacing = (parse_length(args.spacing, source.big_radius, "--spacing") if args.spacing
+               else suggested_spacing(kernel, source.big_radius))
     out = Path(args.out) if args.out else source.path.parent / "fields.nc"
     if out.exists() and not args.force:  # before the work, not after it
         raise RunError(f"{out} exists; pass --force to overwrite it")
@@ -257,8 +261,8 @@ def _cmd_cg(args) -> int:
         raise RunError(f"--out {out}: {out.parent} is not a directory")
     console = Console()
     n = len(source.times)
-    print(f"coarse-graining {n} snapshot(s) of {source.path}: {source.description}; w = {width:.4g} m, "
-          f"grid {args.grid}")
+    print(f"coarse-graining {n} snapshot(s) of {source.path}: {source.description}; {kernel.describe()}, "
+          f"grid {args.grid}" + ("" if ":" in args.grid else f" with spacing {spacing:.4g} m"))
     if console.is_terminal and not args.plain:
         bar = Progress(TextColumn("[bold]coarse-graining"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
                        TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(), console=console)
@@ -268,12 +272,25 @@ def _cmd_cg(args) -> int:
         bar = contextlib.nullcontext()
         progress = lambda k, total: print(f"snapshot {k}/{total}", flush=True)  # noqa: E731
     with bar:
-        dataset = coarse_grain_source(source, width, args.grid, args.cutoff, args.kernel, args.blocks,
-                                      args.species_resolved, progress)
+        dataset = coarse_grain_source(source, kernel, args.grid, spacing, args.blocks, args.species_resolved, progress)
     write_fields(dataset, out, force=args.force)
     print(f"wrote {out} ({dataset.attrs['grid']}, {dataset.attrs['kernel']}, {n} snapshot(s), "
           f"{dataset.attrs['blocks']} block(s))")
     return 0
+
+
+_LENGTH = re.compile(r"\s*([-+]?[0-9.]+(?:[eE][-+]?\d+)?)\s*(rb|r_b|m)?\s*")
+
+
+def parse_length(text: str, big_radius: float, name: str = "width") -> float:
+    """A length in metres from ``0.01``, ``0.01m``, ``2rb`` or ``0.5rb`` (multiples of r_b)."""
+    match = _LENGTH.fullmatch(str(text))
+    if not match:
+        raise ValueError(f"{name} {text!r} not understood: give metres (0.008) or multiples of r_b (0.5rb)")
+    value = float(match.group(1)) * (big_radius if match.group(2) in ("rb", "r_b") else 1.0)
+    if not (math.isfinite(value) and value > 0):
+        raise ValueError(f"{name} {text!r} must be a positive length")
+    return value
 
 
 def _lengths_in_rb(value: str) -> list[float]:
@@ -465,7 +482,9 @@ def parser() -> argparse.ArgumentParser:
     cg.add_argument("--width", required=True, help="kernel width w: metres (0.004) or multiples of r_b (0.5rb, 2rb)")
     cg.add_argument("--cutoff", type=float, help="Gaussian cutoff in widths (default 4)")
     cg.add_argument("--kernel", choices=["gaussian", "lucy"], default="gaussian")
-    cg.add_argument("--grid", default="rz", help="rz[:NRxNZ] (default; spacing min(w, r_b)/2), xz:NXxNZ or xyz:NXxNYxNZ")
+    cg.add_argument("--grid", default="rz", help="rz[:NRxNZ] (default), xz:NXxNZ or xyz:NXxNYxNZ")
+    cg.add_argument("--spacing", help="grid spacing for a grid given without counts: metres or multiples of r_b "
+                                      "(default min(w, r_b)/2)")
     cg.add_argument("--t-min", type=_finite("--t-min"), help="first time after the opening (s); default: the steady window")
     cg.add_argument("--t-max", type=_finite("--t-max"), help="last time after the opening (s)")
     cg.add_argument("--phase", default="discharge", help="snapshots of this phase (default discharge)")

@@ -98,18 +98,19 @@ def _ring_gap(r, z, sx, sy, sz, bx, by, bz, s, h2):
 
 
 @nb.njit(cache=True)
-def _support_intervals(r, z, sx, sy, sz, bx, by, bz, h2, intervals):
+def _support_intervals(r, z, sx, sy, sz, bx, by, bz, h2, intervals, samples):
     """The parts of s ∈ [0, 1] where the branch is inside the support of the ring (r, z), written
     as (start, end) pairs into ``intervals``; returns their number. The ends are bracketed on
     _SAMPLES points and found by the Illinois variant of regula falsi, so the kernel's jump at the
     edge of its support falls on an end of a quadrature interval, not inside it (an interval
-    narrower than the sampling may be missed; it holds at most e^(−κ²/2) of the peak)."""
+    narrower than the sampling may be missed; it holds at most e^(−κ²/2) of the peak). ``samples``
+    holds ρ and (z − z)² at the _SAMPLES points (:func:`_branch_samples`), which do not depend on r."""
     count = 0
-    previous = _ring_gap(r, z, sx, sy, sz, bx, by, bz, 0.0, h2)
+    previous = (r - samples[0, 0]) ** 2 + samples[0, 1] - h2
     inside_from = 0.0 if previous < 0.0 else -1.0
     for k in range(1, _SAMPLES):
         s_hi = k / (_SAMPLES - 1)
-        current = _ring_gap(r, z, sx, sy, sz, bx, by, bz, s_hi, h2)
+        current = (r - samples[k, 0]) ** 2 + samples[k, 1] - h2
         if (previous < 0.0) != (current < 0.0):
             a, fa, b, fb = s_hi - 1.0 / (_SAMPLES - 1), previous, s_hi, current
             side = 0
@@ -145,25 +146,99 @@ def _support_intervals(r, z, sx, sy, sz, bx, by, bz, h2, intervals):
     return count
 
 
+@nb.njit(cache=True)
+def _branch_samples(z, sx, sy, sz, bx, by, bz, samples):
+    """ρ and (z − z)² at the _SAMPLES points s = k/(_SAMPLES − 1) of a branch, seen from the row z."""
+    for k in range(_SAMPLES):
+        s = k / (_SAMPLES - 1)
+        x = sx - s * bx
+        y = sy - s * by
+        samples[k, 0] = math.sqrt(x * x + y * y)
+        samples[k, 1] = (z - (sz - s * bz)) ** 2
+
+
+_MAX_NODES = int(NODE_COUNTS.max())
+_NODE_COLUMNS = 12  # ρ, z − z_q, weight, then the nine products of f and b in the basis at the node
+
+
+@nb.njit(cache=True, inline="always")
+def _branch_nodes(nodes, rule, s_lo, span, z, sx, sy, sz, bx, by, bz, fx, fy, fz, table_x, table_w):
+    """The Gauss–Legendre nodes of ``rule`` on s ∈ [s_lo, s_lo + span] of a branch, as rows of
+    ``nodes``: the node's ρ, z − z_node, the weight −span·w_q (σ^c = −f ⊗ b ψ) and f ⊗ b in the
+    cylindrical basis of the node, (r, θ, z) × (r, θ, z). Returns the number of nodes."""
+    for q in range(NODE_COUNTS[rule]):
+        s = s_lo + span * table_x[rule, q]
+        rho, ca, sa = _basis(sx - s * bx, sy - s * by)
+        fr = ca * fx + sa * fy
+        ft = -sa * fx + ca * fy
+        br = ca * bx + sa * by
+        bt = -sa * bx + ca * by
+        nodes[q, 0] = rho
+        nodes[q, 1] = z - (sz - s * bz)
+        nodes[q, 2] = -span * table_w[rule, q]
+        nodes[q, 3] = fr * br
+        nodes[q, 4] = ft * bt
+        nodes[q, 5] = fr * bt
+        nodes[q, 6] = ft * br
+        nodes[q, 7] = fr * bz
+        nodes[q, 8] = ft * bz
+        nodes[q, 9] = fz * br
+        nodes[q, 10] = fz * bt
+        nodes[q, 11] = fz * bz
+    return NODE_COUNTS[rule]
+
+
+@nb.njit(cache=True, inline="always")
+def _add_branch_nodes(total, nodes, count, kind, w, h, amplitude, r, table_x, table_w, series, terms, coefficients,
+                      series_scale):
+    """Add the nodes' contact stress on the ring r to ``total`` (9,): the ring average of
+    weight·f ⊗ b with f, b in the basis of each node (see :func:`_add_ring_tensor`)."""
+    for q in range(count):
+        m0, m1, m2 = ring_moments(kind, w, h, amplitude, r, nodes[q, 0], nodes[q, 1], table_x, table_w, series,
+                                  terms, coefficients, series_scale)
+        if m0 == 0.0:
+            continue
+        weight = nodes[q, 2]
+        cc = 0.5 * (m0 + m2) * weight
+        ss = 0.5 * (m0 - m2) * weight
+        c1 = m1 * weight
+        total[0] += nodes[q, 3] * cc + nodes[q, 4] * ss
+        total[1] += nodes[q, 5] * cc - nodes[q, 6] * ss
+        total[2] += nodes[q, 7] * c1
+        total[3] += nodes[q, 6] * cc - nodes[q, 5] * ss
+        total[4] += nodes[q, 3] * ss + nodes[q, 4] * cc
+        total[5] += nodes[q, 8] * c1
+        total[6] += nodes[q, 9] * c1
+        total[7] += nodes[q, 10] * c1
+        total[8] += nodes[q, 11] * m0 * weight
+
+
 @nb.njit(cache=True, parallel=True)
-def accumulate_axisymmetric(kind, w, h, amplitude, r_grid, z_grid, table_x, table_w,
-                            position, velocity, mass, volume, species, order, z_sorted,
+def accumulate_axisymmetric(kind, w, h, amplitude, r_grid, z_grid, row_order, table_x, table_w, series, terms, coefficients,
+                            series_scale, position, velocity, mass, volume, species, order, z_sorted,
                             branch_start, branch_vector, branch_force, branch_order, low_sorted, branch_reach,
                             point_position, point_force, point_order, point_z_sorted, out, out_species):
     """Add one snapshot to ``out[iz·n_r + ir, :]`` and ``out_species[(iz·n_r + ir)·S + s, :]`` on
     the (r, z) grid (flat arrays: views of a shared array inside the parallel loop would make the
-    threads contend for its reference count).
+    threads contend for its reference count). Rows are taken in ``row_order`` (interleaved, so
+    that the threads' equal shares of rows hold equal shares of the bed).
 
     Particles: position/velocity (N, 3), mass, volume (N,), species (N,) (negative: not resolved),
     ``order`` sorts them by z, ``z_sorted`` their heights in that order. Branches (pair and wall
     contacts): the segment from ``branch_start`` to ``branch_start − branch_vector`` carrying
     ``branch_force`` (σ^c −= f ⊗ b ψ); ``branch_order`` sorts them by their lowest z, ``low_sorted``
     in that order; ``branch_reach`` is the largest z extent. Point forces (wall contact points,
-    sorted by ``point_order``, heights ``point_z_sorted``) give the wall force density Σ f φ(r − c)."""
+    sorted by ``point_order``, heights ``point_z_sorted``) give the wall force density Σ f φ(r − c).
+
+    A branch's line integral is Gauss–Legendre along the part of it inside the support of each
+    ring. When the whole branch is inside (a bound: the farthest corner of a parallelogram that
+    holds the branch's (ρ, z)), the part is [0, 1] and the nodes, with f and b in their bases, are computed once for
+    the row instead of once per ring."""
     h2 = h * h
     n_r = r_grid.shape[0]
     n_species = out_species.shape[0] // (n_r * z_grid.shape[0])
-    for iz in nb.prange(z_grid.shape[0]):
+    for j in nb.prange(row_order.shape[0]):
+        iz = row_order[j]
         z = z_grid[iz]
         first, last = _window(z_sorted, z - h, z + h)
         for k in range(first, last):
@@ -175,7 +250,8 @@ def accumulate_axisymmetric(kind, w, h, amplitude, r_grid, z_grid, table_x, tabl
             m = mass[i]
             s = species[i]
             for ir in range(lo, hi):
-                m0, m1, m2 = ring_moments(kind, w, h, amplitude, r_grid[ir], rho, dz, table_x, table_w)
+                m0, m1, m2 = ring_moments(kind, w, h, amplitude, r_grid[ir], rho, dz, table_x, table_w, series,
+                                          terms, coefficients, series_scale)
                 if m0 == 0.0:
                     continue
                 point = iz * n_r + ir
@@ -183,6 +259,10 @@ def accumulate_axisymmetric(kind, w, h, amplitude, r_grid, z_grid, table_x, tabl
                 if 0 <= s < n_species:
                     _add_particle(out_species, point * n_species + s, m, volume[i], vr, vt, vz, m0, m1, m2)
         intervals = np.empty(2 * _SAMPLES)
+        whole = np.empty((_MAX_NODES, _NODE_COLUMNS))
+        part = np.empty((_MAX_NODES, _NODE_COLUMNS))
+        total = np.empty(9)
+        samples = np.empty((_SAMPLES, 2))
         first, last = _window(low_sorted, z - h - branch_reach, z + h)
         for k in range(first, last):
             c = branch_order[k]
@@ -201,21 +281,44 @@ def accumulate_axisymmetric(kind, w, h, amplitude, r_grid, z_grid, table_x, tabl
             gap = max(0.0, min(sz, sz - bz) - z, z - max(sz, sz - bz))
             reach = math.sqrt(max(h2 - gap * gap, 0.0))
             lo, hi = _window(r_grid, rho_min - reach, rho_max + reach)
+            # the branch's (ρ, z) lies in the parallelogram of its ends' (ρ, z) and the same shifted
+            # by −b in ρ, b = L_xy²/(8 ρ_min) bounding how far ρ(s) falls below its chord (ρ'' ≤ L_xy²/ρ)
+            rho_start = math.hypot(sx, sy)
+            rho_end = math.hypot(sx - bx, sy - by)
+            bulge = length_xy / (8.0 * rho_min) if rho_min > 0.0 else h
+            dz_start2 = (z - sz) * (z - sz)
+            dz_end2 = (z - sz + bz) * (z - sz + bz)
+            whole_rule = quadrature_rule(0.5 * length2 / (w * w)) if kind == 0 else NODE_COUNTS.size - 1
+            whole_count = 0  # the nodes on [0, 1], made at the first ring that needs them
+            sampled = False
             for ir in range(lo, hi):
                 r = r_grid[ir]
-                n_intervals = _support_intervals(r, z, sx, sy, sz, bx, by, bz, h2, intervals)
-                for piece in range(n_intervals):
-                    s_lo = intervals[2 * piece]
-                    span = intervals[2 * piece + 1] - s_lo
-                    rule = quadrature_rule(0.5 * span * span * length2 / (w * w)) if kind == 0 else NODE_COUNTS.size - 1
-                    for q in range(NODE_COUNTS[rule]):
-                        s_q = s_lo + span * table_x[rule, q]
-                        rho, ca, sa = _basis(sx - s_q * bx, sy - s_q * by)
-                        m0, m1, m2 = ring_moments(kind, w, h, amplitude, r, rho, z - (sz - s_q * bz), table_x, table_w)
-                        if m0 != 0.0:
-                            _add_ring_tensor(out, iz * n_r + ir, _STRESS, ca * fx + sa * fy, -sa * fx + ca * fy, fz,
-                                             ca * bx + sa * by, -sa * bx + ca * by, bz, m0, m1, m2,
-                                             -span * table_w[rule, q])
+                for a in range(9):
+                    total[a] = 0.0
+                farthest_start = max(abs(r - rho_start), abs(r - rho_start + bulge))
+                farthest_end = max(abs(r - rho_end), abs(r - rho_end + bulge))
+                if max(farthest_start * farthest_start + dz_start2, farthest_end * farthest_end + dz_end2) < h2:
+                    if whole_count == 0:
+                        whole_count = _branch_nodes(whole, whole_rule, 0.0, 1.0, z, sx, sy, sz, bx, by, bz,
+                                                    fx, fy, fz, table_x, table_w)
+                    _add_branch_nodes(total, whole, whole_count, kind, w, h, amplitude, r, table_x, table_w,
+                                      series, terms, coefficients, series_scale)
+                else:
+                    if not sampled:
+                        _branch_samples(z, sx, sy, sz, bx, by, bz, samples)
+                        sampled = True
+                    n_intervals = _support_intervals(r, z, sx, sy, sz, bx, by, bz, h2, intervals, samples)
+                    for piece in range(n_intervals):
+                        s_lo = intervals[2 * piece]
+                        span = intervals[2 * piece + 1] - s_lo
+                        rule = quadrature_rule(0.5 * span * span * length2 / (w * w)) if kind == 0 else NODE_COUNTS.size - 1
+                        count = _branch_nodes(part, rule, s_lo, span, z, sx, sy, sz, bx, by, bz, fx, fy, fz,
+                                              table_x, table_w)
+                        _add_branch_nodes(total, part, count, kind, w, h, amplitude, r, table_x, table_w,
+                                          series, terms, coefficients, series_scale)
+                point = iz * n_r + ir
+                for a in range(9):
+                    out[point, _STRESS + a] += total[a]
         first, last = _window(point_z_sorted, z - h, z + h)
         for k in range(first, last):
             p = point_order[k]
@@ -223,7 +326,8 @@ def accumulate_axisymmetric(kind, w, h, amplitude, r_grid, z_grid, table_x, tabl
             fr = ca * point_force[p, 0] + sa * point_force[p, 1]
             ft = -sa * point_force[p, 0] + ca * point_force[p, 1]
             for ir in range(lo, hi):
-                m0, m1, m2 = ring_moments(kind, w, h, amplitude, r_grid[ir], rho, dz, table_x, table_w)
+                m0, m1, m2 = ring_moments(kind, w, h, amplitude, r_grid[ir], rho, dz, table_x, table_w, series,
+                                          terms, coefficients, series_scale)
                 out[iz * n_r + ir, _WALL + 0] += fr * m1
                 out[iz * n_r + ir, _WALL + 1] += ft * m1
                 out[iz * n_r + ir, _WALL + 2] += point_force[p, 2] * m0

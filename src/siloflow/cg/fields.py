@@ -23,17 +23,19 @@ formed per block, and their standard deviation over the blocks (ddof = 1) is div
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import dataclass, field
 
+import numba
 import numpy as np
 import xarray as xr
 
 from .accumulate import (CHANNELS, N_CHANNELS, N_SPECIES_CHANNELS, SPECIES_CHANNELS, accumulate_axisymmetric,
                          accumulate_cartesian)
 from .grids import AxisymmetricGrid, CartesianGrid
-from .kernels import Kernel, quadrature_table
+from .kernels import Kernel
 
-MEMORY_LIMIT = 8 * 2**30  # bytes of block sums an Accumulator may hold
+MEMORY_LIMIT = 8 * 2**30  # bytes of per-frame fields a Fields object holds before it sums pairs of frames
 EMPTY_SOLID_FRACTION = 1e-6  # below this the velocity is set to 0 (SPEC §7: "0 where ρ ≈ 0")
 SIGN_CONVENTION = ("stress is tension-positive (sigma = -sum f (x) branch psi for contacts); pressure p = -tr(sigma)/3 "
                    "is positive under compression; tensor index 1 = force/velocity component, index 2 = branch/velocity "
@@ -44,23 +46,44 @@ SIGN_CONVENTION = ("stress is tension-positive (sigma = -sum f (x) branch psi fo
 class Frame:
     """One configuration to coarse-grain (SI units).
 
-    position, velocity (N, 3); mass, radius (N,); species (N,) int indices into ``species_radius``
-    (S,). pair_index (M, 2) are row indices (not ids) of the two particles, pair_force (M, 3) the
-    force on the first; wall_index (W,), wall_force (W, 3) on the particle, wall_point (W, 3) the
-    contact point. ``has_contacts`` False: no contact data (the contact stress is then absent)."""
+    position, velocity (N, 3); radius (N,); species (N,) int indices into the species table
+    ``species_radius``, ``species_mass`` (S,), which the frame carries so that nothing has to be
+    passed alongside it. ``mass`` (N,) defaults to species_mass[species]; given alone (LIGGGHTS
+    dumps carry masses), the species' masses are the means over their particles. pair_index (M, 2)
+    are row indices (not ids) of the two particles, pair_force (M, 3) the force on the first;
+    wall_index (W,), wall_force (W, 3) on the particle, wall_point (W, 3) the contact point.
+    ``has_contacts`` False: no contact data (the contact stress is then absent)."""
     time: float
     position: np.ndarray
     velocity: np.ndarray
-    mass: np.ndarray
     radius: np.ndarray
     species: np.ndarray
     species_radius: np.ndarray
+    species_mass: np.ndarray | None = None
+    mass: np.ndarray | None = None
     pair_index: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), np.int64))
     pair_force: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     wall_index: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
     wall_force: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     wall_point: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     has_contacts: bool = True
+
+    def __post_init__(self):
+        n = len(self.position)
+        species = np.asarray(self.species)
+        n_species = len(self.species_radius)
+        if species.shape != (n,) or (n and (species.min() < 0 or species.max() >= n_species)):
+            raise ValueError(f"frame at t = {self.time}: species must be {n} indices into its {n_species} species")
+        if self.mass is None and self.species_mass is None:
+            raise ValueError(f"frame at t = {self.time}: give species_mass (or the particles' mass)")
+        if self.species_mass is not None and len(self.species_mass) != n_species:
+            raise ValueError(f"frame at t = {self.time}: {len(self.species_mass)} species masses for {n_species} species")
+        if self.mass is None:
+            object.__setattr__(self, "mass", np.asarray(self.species_mass, np.float64)[species])
+        elif self.species_mass is None:
+            counts = np.bincount(species, minlength=n_species)
+            total = np.bincount(species, weights=self.mass, minlength=n_species)
+            object.__setattr__(self, "species_mass", np.where(counts > 0, total / np.maximum(counts, 1), np.nan))
 
     @property
     def volume(self) -> np.ndarray:
@@ -86,9 +109,11 @@ class Frame:
         return total
 
 
-def frame_from_snapshot(snapshot, mass: np.ndarray, species_radius: np.ndarray) -> Frame:
-    """A :class:`Frame` from a :class:`siloflow.io.Snapshot` and the particles' masses (kg, in the
-    snapshot's order); ``species_radius`` is the radius of each species index."""
+def frame_from_snapshot(snapshot, species_mass: np.ndarray, species_radius: np.ndarray,
+                        mass: np.ndarray | None = None) -> Frame:
+    """A :class:`Frame` from a :class:`siloflow.io.Snapshot` and its species table: the mass (kg)
+    and radius (m) of each species index; ``mass`` gives the particles' own masses instead (in the
+    snapshot's order), as a LIGGGHTS dump does."""
     index = {int(v): k for k, v in enumerate(snapshot.id)}
 
     def rows(ids):
@@ -99,8 +124,9 @@ def frame_from_snapshot(snapshot, mass: np.ndarray, species_radius: np.ndarray) 
                              f"which is not in the snapshot") from None
 
     kwargs = dict(time=snapshot.time, position=snapshot.position, velocity=snapshot.velocity,
-                  mass=np.asarray(mass, np.float64), radius=snapshot.radius,
-                  species=np.asarray(snapshot.species, np.int64), species_radius=np.asarray(species_radius, np.float64))
+                  mass=None if mass is None else np.asarray(mass, np.float64), radius=snapshot.radius,
+                  species=np.asarray(snapshot.species, np.int64), species_radius=np.asarray(species_radius, np.float64),
+                  species_mass=None if species_mass is None else np.asarray(species_mass, np.float64))
     if snapshot.contacts is None:
         return Frame(**kwargs, has_contacts=False)
     walls = snapshot.wall_contacts
@@ -129,14 +155,17 @@ def accumulate_frame(frame: Frame, grid, kernel: Kernel, species_resolved: bool 
     reach = float(np.abs(vector[:, 2]).max()) if len(vector) else 0.0
     branch_order = np.argsort(low, kind="stable")
     point_order = np.argsort(points[:, 2], kind="stable")
-    table_x, table_w = quadrature_table()
+    table_x, table_w, series, terms, coefficients, series_scale = kernel.tables()
     common = (position, np.ascontiguousarray(frame.velocity, np.float64), np.ascontiguousarray(frame.mass, np.float64),
               np.ascontiguousarray(frame.volume, np.float64), np.ascontiguousarray(frame.species, np.int64), order,
               position[order, 2], start, vector, force, branch_order, low[branch_order], reach,
               points, point_force, point_order, points[point_order, 2], out.reshape(-1, N_CHANNELS),
               out_species.reshape(-1, N_SPECIES_CHANNELS))
     if isinstance(grid, AxisymmetricGrid):
-        accumulate_axisymmetric(kind, w, h, amplitude, grid.r, grid.z, table_x, table_w, *common)
+        threads = numba.get_num_threads()
+        row_order = np.argsort(np.arange(grid.z.size) % threads, kind="stable")  # thread t: rows t, t + T, …
+        accumulate_axisymmetric(kind, w, h, amplitude, grid.r, grid.z, row_order, table_x, table_w, series,
+                                terms, coefficients, series_scale, *common)
     elif isinstance(grid, CartesianGrid):
         accumulate_cartesian(kind, w, h, amplitude, grid.x, grid.y, grid.z, table_x, table_w, *common)
     else:
@@ -224,69 +253,160 @@ DESCRIPTIONS = {
 }
 
 
-class Accumulator:
-    """Time average of the primary fields over a series of frames, in ``blocks`` consecutive blocks.
+_CONTACT_FIELDS = ("contact_stress", "contact_pressure", "stress", "pressure", "wall_force_density")
 
-    ``expected`` frames are assigned to blocks in order (frame k to block ⌊k·B/n⌋); the average is
-    over all frames, the uncertainty the standard error of the block values."""
 
-    def __init__(self, grid, kernel: Kernel, species_radius, expected: int, blocks: int = 5,
-                 species_resolved: bool = True):
-        if blocks < 1:
-            raise ValueError(f"blocks must be ≥ 1, got {blocks!r}")
-        if expected < 1:
-            raise ValueError("no snapshot to coarse-grain")
-        self.grid, self.kernel, self.species_resolved = grid, kernel, species_resolved
-        self.species_radius = np.asarray(species_radius, np.float64)
-        self.expected = expected
-        self.blocks = min(blocks, expected)
-        n_species = self.species_radius.size if species_resolved else 0
-        needed = 8 * self.blocks * math.prod(grid.shape) * (N_CHANNELS + n_species * N_SPECIES_CHANNELS)
-        if needed > MEMORY_LIMIT:
-            raise ValueError(f"grid {grid.describe()} with {self.blocks} blocks and {n_species} species needs "
-                             f"{needed / 2**30:.1f} GiB: use a coarser grid, fewer --blocks or --no-species-resolved")
-        self.sums = np.zeros((self.blocks,) + grid.shape + (N_CHANNELS,))
-        self.species_sums = np.zeros((self.blocks,) + grid.shape + (n_species, N_SPECIES_CHANNELS))
-        self.counts = np.zeros(self.blocks, np.int64)
-        self.times: list[float] = []
-        self.has_contacts = True
+class Fields:
+    """Coarse-grained fields on a grid, averaged over the frames given to :meth:`compute`.
 
-    def add(self, frame: Frame) -> None:
-        if len(self.times) >= self.expected:
-            raise ValueError(f"more frames than the {self.expected} announced")
-        if frame.species_radius.size != self.species_radius.size:
-            raise ValueError(f"frame at t = {frame.time} has {frame.species_radius.size} species, "
-                             f"expected {self.species_radius.size}")
-        block = len(self.times) * self.blocks // self.expected
-        channels, species = accumulate_frame(frame, self.grid, self.kernel, self.species_resolved)
-        self.sums[block] += channels
-        self.species_sums[block] += species
-        self.counts[block] += 1
-        self.times.append(frame.time)
-        self.has_contacts &= frame.has_contacts
+    Built with a grid (:class:`~siloflow.cg.AxisymmetricGrid` or
+    :class:`~siloflow.cg.CartesianGrid`) and a kernel (:class:`~siloflow.cg.Gaussian`,
+    :class:`~siloflow.cg.Lucy`). ``compute(frame)`` returns the object itself; with
+    ``reset=False`` the frame is added to those already computed. Every field of :data:`UNITS` is a
+    read-only property, the average over the frames (primary fields averaged, then V and the
+    kinetic stresses formed from the averages), and reading one before any compute is refused.
+    :meth:`dataset` gives them all as an xarray Dataset, with uncertainties from a block count
+    chosen there.
 
-    def dataset(self, attributes: dict | None = None) -> xr.Dataset:
-        """The averaged fields as an xarray Dataset (uncertainties as ``<name>_uncertainty``)."""
-        if not self.times:
-            raise ValueError("no snapshot was coarse-grained")
-        used = self.counts > 0
-        mean = derive(self.sums[used].sum(0) / self.counts.sum(), self.species_sums[used].sum(0) / self.counts.sum(),
-                      self.species_radius)
-        n_blocks = int(used.sum())
-        per_block = [derive(self.sums[b] / self.counts[b], self.species_sums[b] / self.counts[b], self.species_radius)
-                     for b in np.flatnonzero(used)] if n_blocks > 1 else []
+    Each frame's primary fields are kept (frame k goes to block ⌊k·B/n⌋ when the blocks are read);
+    when holding them would pass ``memory_limit`` bytes, neighbouring frames are summed in pairs,
+    and blocks are then made of those pairs.
+    """
+
+    def __init__(self, grid, kernel: Kernel, species_resolved: bool = True, memory_limit: int = MEMORY_LIMIT):
+        if not isinstance(grid, (AxisymmetricGrid, CartesianGrid)):
+            raise TypeError(f"not a grid: {grid!r}")
+        if not isinstance(kernel, Kernel):
+            raise TypeError(f"not a kernel: {kernel!r} (use Gaussian(w) or Lucy(w))")
+        self.grid, self.kernel, self.species_resolved = grid, kernel, bool(species_resolved)
+        self.memory_limit = memory_limit
+        self._check_memory(1, 0)
+        self._reset()
+
+    def _reset(self):
+        self._parts: list[tuple[np.ndarray, np.ndarray]] = []
+        self._counts: list[int] = []
+        self._times: list[float] = []
+        self._species_radius = self._species_mass = None
+        self._has_contacts = True
+        self._mean = None
+
+    def _check_memory(self, parts: int, n_species: int) -> int:
+        needed = 8 * parts * math.prod(self.grid.shape) * (N_CHANNELS + n_species * N_SPECIES_CHANNELS)
+        if parts == 1 and needed > self.memory_limit:
+            raise ValueError(f"grid {self.grid.describe()} with {n_species} species needs {needed / 2**30:.1f} GiB "
+                             f"per frame: use a coarser grid or no per-species fields")
+        return needed
+
+    def compute(self, frame: Frame, reset: bool = True) -> "Fields":
+        """Coarse-grain ``frame``; with ``reset=False`` add it to the frames computed before
+        (they must share its species table). Returns ``self``."""
+        if reset:
+            self._reset()
+        elif self._times and (len(frame.species_radius) != len(self._species_radius)
+                              or not np.allclose(frame.species_radius, self._species_radius, rtol=1e-12, equal_nan=True)):
+            raise ValueError(f"frame at t = {frame.time} has species radii {list(frame.species_radius)}, "
+                             f"the frames before it {list(self._species_radius)}")
+        n_species = len(frame.species_radius) if self.species_resolved else 0
+        self._check_memory(1, n_species)
+        self._parts.append(accumulate_frame(frame, self.grid, self.kernel, self.species_resolved))
+        self._counts.append(1)
+        if self._check_memory(len(self._parts), n_species) > self.memory_limit and len(self._parts) > 1:
+            self._merge_pairs()
+        self._times.append(float(frame.time))
+        self._species_radius = np.asarray(frame.species_radius, np.float64)
+        self._species_mass = np.asarray(frame.species_mass, np.float64)
+        self._has_contacts &= frame.has_contacts
+        self._mean = None
+        return self
+
+    def _merge_pairs(self):
+        parts, counts = [], []
+        for k in range(0, len(self._parts), 2):
+            if k + 1 < len(self._parts):
+                parts.append((self._parts[k][0] + self._parts[k + 1][0], self._parts[k][1] + self._parts[k + 1][1]))
+                counts.append(self._counts[k] + self._counts[k + 1])
+            else:
+                parts.append(self._parts[k])
+                counts.append(self._counts[k])
+        self._parts, self._counts = parts, counts
+
+    @property
+    def frames(self) -> int:
+        """How many frames have been computed."""
+        return len(self._times)
+
+    @property
+    def times(self) -> tuple[float, ...]:
+        """The frames' times (s), in the order they were computed."""
+        return tuple(self._times)
+
+    @property
+    def species_radius(self) -> np.ndarray:
+        self._require("species_radius")
+        return _read_only(self._species_radius)
+
+    @property
+    def species_mass(self) -> np.ndarray:
+        self._require("species_mass")
+        return _read_only(self._species_mass)
+
+    def _require(self, name: str):
+        if not self._times:
+            raise RuntimeError(f"Fields.{name} cannot be read before compute(frame) has been called")
+
+    def _blocks(self, blocks: int) -> tuple[list[np.ndarray], list[np.ndarray], np.ndarray]:
+        """Block sums of the primary fields and the frames per block: part p goes to block ⌊p·B/P⌋."""
+        count = min(blocks, len(self._parts))
+        sums = [np.zeros_like(self._parts[0][0]) for _ in range(count)]
+        species = [np.zeros_like(self._parts[0][1]) for _ in range(count)]
+        frames = np.zeros(count, np.int64)
+        for p, ((channels, part_species), n) in enumerate(zip(self._parts, self._counts)):
+            b = p * count // len(self._parts)
+            sums[b] += channels
+            species[b] += part_species
+            frames[b] += n
+        return sums, species, frames
+
+    def _fields(self) -> dict[str, np.ndarray]:
+        if self._mean is None:
+            (channels,), (species,), frames = self._blocks(1)
+            self._mean = derive(channels / frames[0], species / frames[0], self._species_radius)
+        return self._mean
+
+    def _field(self, name: str) -> np.ndarray:
+        self._require(name)
+        if not self._has_contacts and name in _CONTACT_FIELDS:
+            raise ValueError(f"{name} needs contact data, and a frame computed here has none")
+        fields = self._fields()
+        if name not in fields:
+            raise ValueError(f"{name} is a per-species field: make the Fields with species_resolved=True")
+        return _read_only(fields[name])
+
+    def dataset(self, blocks: int = 5, attributes: dict | None = None) -> xr.Dataset:
+        """The averaged fields as an xarray Dataset, with ``<name>_uncertainty``: the standard error
+        over ``blocks`` consecutive blocks of frames (at most one block per frame held; none with
+        a single block)."""
+        if not (isinstance(blocks, numbers.Integral) and blocks >= 1):
+            raise ValueError(f"blocks must be a whole number ≥ 1, got {blocks!r}")
+        self._require("dataset")
+        sums, species, frames = self._blocks(blocks)
+        mean = self._fields()
+        n_blocks = len(frames)
+        per_block = [derive(sums[b] / frames[b], species[b] / frames[b], self._species_radius)
+                     for b in range(n_blocks)] if n_blocks > 1 else []
         grid = self.grid
         dims = grid.dims
         coords = dict(grid.coords())
         coords["i"] = list(grid.components)
         coords["j"] = list(grid.components)
         if self.species_resolved:
-            coords["species"] = np.arange(self.species_radius.size)
-            coords["species_radius"] = ("species", self.species_radius)
+            coords["species"] = np.arange(self._species_radius.size)
+            coords["species_radius"] = ("species", self._species_radius)
+            coords["species_mass"] = ("species", self._species_mass)
         variables = {}
         for name, values in mean.items():
-            if not self.has_contacts and name in ("contact_stress", "contact_pressure", "stress", "pressure",
-                                                  "wall_force_density"):
+            if not self._has_contacts and name in _CONTACT_FIELDS:
                 continue
             lead = ("species",) if name.startswith(("partial_", "cumulative_")) else ()
             trail = {0: (), 1: ("i",), 2: ("i", "j")}[values.ndim - len(lead) - len(dims)]
@@ -297,8 +417,7 @@ class Accumulator:
                 spread = np.std([b[name] for b in per_block], axis=0, ddof=1) / math.sqrt(n_blocks)
                 variables[f"{name}_uncertainty"] = xr.Variable(var_dims, spread, {
                     "units": UNITS[name], "description": f"standard error of {name} from {n_blocks} block averages"})
-        components = grid.components
-        for a, comp in enumerate(components):
+        for a, comp in enumerate(grid.components):
             variables[f"velocity_{comp}"] = xr.Variable(dims, mean["velocity"][..., a],
                                                         {"units": "m/s", "description": f"V_{comp}"})
         ds = xr.Dataset(variables, coords=coords)
@@ -308,8 +427,9 @@ class Accumulator:
             "title": "siloflow coarse-grained fields", "kernel": self.kernel.describe(),
             "kernel_name": self.kernel.name, "width": self.kernel.width, "cutoff": self.kernel.cutoff,
             "grid": grid.describe(), "basis": "cylindrical (r, theta, z) at each point" if dims == ("r", "z") else "Cartesian",
-            "sign_convention": SIGN_CONVENTION, "snapshots": len(self.times), "blocks": n_blocks,
-            "time_first": min(self.times), "time_last": max(self.times),
+            "sign_convention": SIGN_CONVENTION, "snapshots": len(self._times), "blocks": n_blocks,
+            "block_frames": [int(f) for f in frames],
+            "time_first": min(self._times), "time_last": max(self._times),
             "averaging": ("primary fields (rho, P, K, sigma^c, per-species rho_j, P_j, K_j) averaged over snapshots"
                           + (" and exactly over the azimuth" if dims == ("r", "z") else "")
                           + ", then V, kinetic and partial kinetic stresses formed from the averages"),
@@ -318,9 +438,23 @@ class Accumulator:
         return ds
 
 
+def _read_only(values: np.ndarray) -> np.ndarray:
+    view = values.view()
+    view.flags.writeable = False
+    return view
+
+
+def _field_property(name: str) -> property:
+    def get(self):
+        return self._field(name)
+    get.__doc__ = f"{DESCRIPTIONS[name]} ({UNITS[name]}), averaged over the frames computed (read-only)."
+    return property(get)
+
+
+for _name in UNITS:
+    setattr(Fields, _name, _field_property(_name))
+
+
 def coarse_grain(frame: Frame, grid, kernel: Kernel, species_resolved: bool = True) -> xr.Dataset:
     """The fields of one frame as a Dataset (no time average, no uncertainties)."""
-    accumulator = Accumulator(grid, kernel, frame.species_radius, expected=1, blocks=1,
-                              species_resolved=species_resolved)
-    accumulator.add(frame)
-    return accumulator.dataset()
+    return Fields(grid, kernel, species_resolved).compute(frame).dataset(blocks=1)

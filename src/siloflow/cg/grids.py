@@ -78,7 +78,7 @@ def _centres(lo: float, hi: float, n: int) -> np.ndarray:
 
 
 def parse_grid(spec: str, cylinder_radius: float, z_range: tuple[float, float],
-               spacing: float) -> AxisymmetricGrid | CartesianGrid:
+               spacing: float | None = None) -> AxisymmetricGrid | CartesianGrid:
     """A grid from ``rz``, ``rz:NRxNZ``, ``xyz`` or ``xyz:NXxNYxNZ`` (also ``xz:NXxNZ``, the
     slice y = 0) over the silo: r ∈ [0, R_c], x, y ∈ [−R_c, R_c], z ∈ ``z_range``; without counts
     the points are ``spacing`` apart. Points are cell centres, except r, which starts on the axis."""
@@ -91,6 +91,8 @@ def parse_grid(spec: str, cylinder_radius: float, z_range: tuple[float, float],
         raise ValueError(f"grid height range [{z_lo!r}, {z_hi!r}] is empty")
     extent = {"r": cylinder_radius, "x": 2 * cylinder_radius, "y": 2 * cylinder_radius, "z": z_hi - z_lo}
     if counts is None:
+        if spacing is None or not spacing > 0:
+            raise ValueError(f"grid {spec!r} has no point counts: it needs a positive spacing, got {spacing!r}")
         n = [max(2, int(round(extent[a] / spacing))) for a in kind]
     else:
         n = [int(c) for c in counts.split("x")]

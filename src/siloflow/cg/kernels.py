@@ -9,13 +9,15 @@ Two kernels, both normalised exactly over their (compact) support, ∫φ dV = 1:
   standard deviation is h/√12, so h = √12 w gives the same w as the Gaussian.
 
 The scalar functions below are Numba-compiled and take the kernel as four numbers
-(kind, w, h, A); the :class:`Kernel` object makes them.
+(kind, w, h, A) and its tables; the :class:`Kernel` objects (:class:`Gaussian`, :class:`Lucy`)
+make them.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+import numbers
+from functools import cached_property
 
 import numba as nb
 import numpy as np
@@ -27,35 +29,33 @@ LUCY_CUTOFF = math.sqrt(12.0)  # h / w for Lucy's kernel (same per-axis standard
 SQRT_HALF_PI = math.sqrt(0.5 * math.pi)
 
 
-@dataclass(frozen=True)
 class Kernel:
-    """A normalised coarse-graining kernel.
+    """A normalised coarse-graining kernel: :class:`Gaussian` or :class:`Lucy`.
 
-    name     ``gaussian`` or ``lucy``
     width    w (m), the per-axis standard deviation
-    cutoff   c: the support radius is h = c·w (Gaussian; default 4). Lucy's h is √12 w, fixed by w.
+    cutoff   c: the support radius is h = c·w
     """
-    name: str = "gaussian"
-    width: float = 1.0
-    cutoff: float | None = None
+    name: str
+    kind: int
+    __slots__ = ("width", "cutoff", "__dict__")
 
-    def __post_init__(self):
-        if self.name not in KINDS:
-            raise ValueError(f"unknown kernel {self.name!r}: choose one of {', '.join(KINDS)}")
-        if not (math.isfinite(self.width) and self.width > 0):
-            raise ValueError(f"kernel width must be a positive length, got {self.width!r}")
-        if self.name == "lucy":
-            if self.cutoff is not None and not math.isclose(self.cutoff, LUCY_CUTOFF):
-                raise ValueError(f"cutoff {self.cutoff!r} cannot be set for Lucy's kernel (its support is √12 w)")
-            object.__setattr__(self, "cutoff", LUCY_CUTOFF)
-        elif self.cutoff is None:
-            object.__setattr__(self, "cutoff", 4.0)
-        elif not (math.isfinite(self.cutoff) and 1.0 <= self.cutoff <= 10.0):
-            raise ValueError(f"cutoff must be between 1 and 10 kernel widths, got {self.cutoff!r}")
+    def __init__(self, width: float, cutoff: float):
+        if not (isinstance(width, numbers.Real) and math.isfinite(width) and width > 0):
+            raise ValueError(f"kernel width must be a positive length, got {width!r}")
+        object.__setattr__(self, "width", float(width))
+        object.__setattr__(self, "cutoff", float(cutoff))
 
-    @property
-    def kind(self) -> int:
-        return KINDS[self.name]
+    def __setattr__(self, name, value):
+        raise AttributeError(f"{type(self).__name__} is immutable")
+
+    def __eq__(self, other):
+        return type(other) is type(self) and (other.width, other.cutoff) == (self.width, self.cutoff)
+
+    def __hash__(self):
+        return hash((type(self).__name__, self.width, self.cutoff))
+
+    def __repr__(self):
+        return f"{type(self).__name__}({self.width!r}" + (f", cutoff={self.cutoff!r})" if self.kind == GAUSSIAN else ")")
 
     @property
     def support(self) -> float:
@@ -66,7 +66,7 @@ class Kernel:
     def amplitude(self) -> float:
         """A (1/m³): the value of φ at R = 0."""
         w, h = self.width, self.support
-        if self.name == "lucy":
+        if self.kind == LUCY:
             return 105.0 / (16.0 * math.pi * h**3)
         kappa = self.cutoff
         mass = math.erf(kappa / math.sqrt(2.0)) - math.sqrt(2.0 / math.pi) * kappa * math.exp(-0.5 * kappa**2)
@@ -76,15 +76,59 @@ class Kernel:
         """(kind, w, h, A) as the compiled functions take them."""
         return self.kind, float(self.width), float(self.support), float(self.amplitude)
 
+    @cached_property
+    def _tables(self):  # in the instance's __dict__: made once per kernel
+        nodes, weights = quadrature_table()
+        scale = 2.0 / math.pi * self.amplitude * math.exp(-0.5 * self.cutoff**2)
+        return nodes, weights, series_table(self.cutoff), series_terms(), series_coefficients(), scale
+
+    def tables(self) -> tuple:
+        """The quadrature rules and the cut-ring series (:func:`series_table`) as the compiled
+        functions take them: (nodes, weights, series, terms, coefficients, (2/π) A e^(−κ²/2))."""
+        return self._tables
+
     def __call__(self, distance) -> np.ndarray:
         """φ at the given distances |R| (m), vectorised (for tests and plots)."""
         d = np.asarray(distance, dtype=np.float64)
         return np.vectorize(lambda x: kernel_value(*self.params(), x * x))(d)
 
     def describe(self) -> str:
-        if self.name == "lucy":
+        if self.kind == LUCY:
             return f"Lucy, w = {self.width:.6g} m (h = √12 w = {self.support:.6g} m)"
         return f"truncated Gaussian, w = {self.width:.6g} m, cutoff {self.cutoff:g} w"
+
+
+class Gaussian(Kernel):
+    """The truncated Gaussian φ(R) = A exp(−|R|²/2w²) for |R| < h = c·w (c = ``cutoff``, 1–10,
+    default 4: the paper's 4w), A normalising the truncated kernel exactly (SPEC §7)."""
+    name = "gaussian"
+    kind = GAUSSIAN
+
+    def __init__(self, width: float, cutoff: float = 4.0):
+        if not (isinstance(cutoff, numbers.Real) and math.isfinite(cutoff) and 1.0 <= cutoff <= 10.0):
+            raise ValueError(f"cutoff must be between 1 and 10 kernel widths, got {cutoff!r}")
+        super().__init__(width, cutoff)
+
+
+class Lucy(Kernel):
+    """Lucy's polynomial φ(R) = 105/(16π h³)(1 + 3u)(1 − u)³, u = |R|/h < 1, with h = √12 w, so that
+    its per-axis standard deviation is w as for the Gaussian."""
+    name = "lucy"
+    kind = LUCY
+
+    def __init__(self, width: float):
+        super().__init__(width, LUCY_CUTOFF)
+
+
+def make_kernel(name: str, width: float, cutoff: float | None = None) -> Kernel:
+    """The kernel called ``name`` (``gaussian`` or ``lucy``), as the command line names it."""
+    if name not in KINDS:
+        raise ValueError(f"unknown kernel {name!r}: choose one of {', '.join(KINDS)}")
+    if name == "lucy":
+        if cutoff is not None and not math.isclose(cutoff, LUCY_CUTOFF):
+            raise ValueError(f"cutoff {cutoff!r} cannot be set for Lucy's kernel (its support is √12 w)")
+        return Lucy(width)
+    return Gaussian(width) if cutoff is None else Gaussian(width, cutoff)
 
 
 def gauss_legendre(n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -214,23 +258,140 @@ def scaled_bessel_i012(k):
     return s0 * scale, s1 * scale, s2 * scale
 
 
-@nb.njit(cache=True)
-def ring_moments(kind, w, h, amplitude, r, rho, dz, table_x, table_w):
+# --- ring moments of a cut ring as a series (Gaussian) ---------------------------------------------
+#
+# With D² = (r − ρ)² + dz², a = 2rρ/w², F = (h² − D²)/2w² and ε = F/a = (h² − D²)/(4rρ) (ε < 1 on a
+# cut ring), t = sin(Δ/2) = √ε u turns the arc integral into
+#
+#     M_n = (2/π) A e^(−κ²/2) √ε ∫₀¹ e^(F(1 − u²)) c_n(εu²) (1 − εu²)^(−1/2) du,
+#
+# c₀ = 1, c₁ = cos Δ = 1 − 2x, (c₀ − c₂)/2 = sin²Δ = 4x(1 − x). Expanding in x = εu² gives
+# M_n = (2/π) A e^(−κ²/2) √ε Σ_m γ_{n,m} ε^m g_m(F) with g_m(F) = e^F ∫₀¹ u^(2m) e^(−Fu²) du, a
+# positive entire function of F alone (½ Σ_j F^j / ((m+½)(m+3/2)⋯(m+½+j))). g_m is tabulated once per
+# kernel as Taylor polynomials of degree SERIES_DEGREE about the centres of cells 1/SERIES_CELLS wide
+# in F ∈ [0, κ²/2]: every derivative of g_m is ≤ g_m, so the remainder is ≤ g_m (1/64)⁶/6! < 3e-14 g_m.
+# The series is used for ε ≤ SERIES_MAX_EPSILON and stops when what is left is below SERIES_TOLERANCE of it.
+
+SERIES_CELLS = 32  # cells per unit of F
+SERIES_DEGREE = 5
+SERIES_TERMS = 26
+SERIES_MAX_EPSILON = 0.25
+SERIES_TOLERANCE = 1e-12  # relative truncation of the series
+
+
+def _binomial_series(exponent: float, n: int) -> np.ndarray:
+    """Coefficients of (1 − x)^exponent."""
+    c = np.ones(n)
+    for m in range(1, n):
+        c[m] = c[m - 1] * (m - 1 - exponent) / m
+    return c
+
+
+def series_coefficients() -> np.ndarray:
+    """γ_{n,m} (3, SERIES_TERMS): rows M₀, M₁ and (M₀ − M₂)/2, without the factor (2/π) A e^(−κ²/2) √ε."""
+    beta = _binomial_series(-0.5, SERIES_TERMS)   # (1 − x)^(−1/2)
+    alpha = _binomial_series(0.5, SERIES_TERMS)   # (1 − x)^(1/2)
+    first = beta.copy()
+    first[1:] -= 2.0 * beta[:-1]                 # (1 − 2x)(1 − x)^(−1/2)
+    half_difference = np.zeros(SERIES_TERMS)
+    half_difference[1:] = 4.0 * alpha[:-1]       # 4x(1 − x)^(1/2)
+    return np.array([beta, first, half_difference])
+
+
+def series_terms() -> np.ndarray:
+    """terms[e]: how many terms of the series leave less than SERIES_TOLERANCE of it for ε < 2^(−e)
+    (the m-th term is at most 4 ε^m times the first)."""
+    exponents = np.maximum(np.arange(64), 1)
+    return np.minimum(np.ceil(np.log2(4.0 / SERIES_TOLERANCE) / exponents), SERIES_TERMS).astype(np.int64)
+
+
+def _g_values(f: np.ndarray, orders: int) -> np.ndarray:
+    """g_m(F) for m < orders at the points f, by the positive series ½ Σ_j F^j/((m+½)⋯(m+½+j))."""
+    out = np.zeros((f.size, orders))
+    for m in range(orders):
+        term = np.full(f.size, 1.0 / (m + 0.5))
+        total = term.copy()
+        j = 1
+        while np.any(term > 1e-18 * total):
+            term = term * f / (m + 0.5 + j)
+            total += term
+            j += 1
+        out[:, m] = 0.5 * total
+    return out
+
+
+def series_table(cutoff: float) -> np.ndarray:
+    """Taylor coefficients of g_m about each cell centre F_c: table[cell, m, k] with
+    g_m(F_c + δ) = Σ_k table[cell, m, k] δ^k. They follow from g_m' = g_m − g_{m+1}:
+    g_m(F_c + δ) = e^δ Σ_i (−δ)^i/i! g_{m+i}(F_c)."""
+    cells = int(math.ceil(0.5 * cutoff * cutoff * SERIES_CELLS)) + 1
+    centres = (np.arange(cells) + 0.5) / SERIES_CELLS
+    g = _g_values(centres, SERIES_TERMS + SERIES_DEGREE)
+    table = np.zeros((cells, SERIES_TERMS, SERIES_DEGREE + 1))
+    for k in range(SERIES_DEGREE + 1):
+        for i in range(k + 1):
+            table[:, :, k] += (-1.0) ** i / (math.factorial(i) * math.factorial(k - i)) * g[:, i:i + SERIES_TERMS]
+    return table
+
+
+@nb.njit(cache=True, fastmath=True)
+def _cut_ring_series(series, terms, coefficients, scale, w, h, near2, product):
+    """M₀, M₁, M₂ of a cut ring with ε ≤ SERIES_MAX_EPSILON from the tabulated series (see above);
+    ``scale`` = (2/π) A e^(−κ²/2). The number of terms is read from ``terms`` (:func:`series_terms`)
+    by ε's binary exponent, so that the loop has no test of its own to mispredict."""
+    room = h * h - near2
+    epsilon = 0.25 * room / product
+    fall = 0.5 * room / (w * w)
+    cell = min(int(fall * SERIES_CELLS), series.shape[0] - 1)
+    delta = fall - (cell + 0.5) / SERIES_CELLS
+    count = terms[min(-math.frexp(epsilon)[1], 63)]
+    delta2 = delta * delta
+    delta4 = delta2 * delta2
+    m0 = 0.0
+    m1 = 0.0
+    half_difference = 0.0
+    power = 1.0
+    for m in range(count):
+        # Estrin's scheme: three dependent steps instead of Horner's five
+        g = ((series[cell, m, 0] + series[cell, m, 1] * delta) + delta2 * (series[cell, m, 2] + series[cell, m, 3] * delta)
+             + delta4 * (series[cell, m, 4] + series[cell, m, 5] * delta)) * power
+        m0 += coefficients[0, m] * g
+        m1 += coefficients[1, m] * g
+        half_difference += coefficients[2, m] * g
+        power *= epsilon
+    s = scale * math.sqrt(epsilon)
+    return m0 * s, m1 * s, (m0 - 2.0 * half_difference) * s
+
+
+@nb.njit(cache=True, inline="always")
+def ring_moments(kind, w, h, amplitude, r, rho, dz, table_x, table_w, series, terms, coefficients, series_scale):
     """Azimuthal moments of φ between the ring (r, z) and a point at (ρ, z − dz):
     M_n = (1/2π) ∫ φ(R(Δ)) cos(nΔ) dΔ, n = 0, 1, 2, with |R|² = r² + ρ² − 2rρ cos Δ + dz² (1/m³).
 
     M₀ is the exact ring average of the 3-D kernel; M₁ and M₂ carry vectors and tensors into the
     cylindrical basis of the evaluation point. A ring entirely inside the support of the Gaussian
     has the closed form A e^(−((r−ρ)²+dz²)/2w²) e^(−k) I_n(k), k = rρ/w² (regular on the axis:
-    M₁ = M₂ = 0 there); a ring cut by the support, |Δ| < θ_c, and Lucy's kernel are integrated with
-    Gauss–Legendre over [0, θ_c], the rule chosen (:func:`quadrature_rule`) from how far the
-    Gaussian falls along the arc, (h² − |R(0)|²)/2w² (≤ κ²/2); Lucy's with the finest rule.
+    M₁ = M₂ = 0 there). A ring cut by the support, |Δ| < θ_c, has the series of
+    :func:`series_table` when sin²(θ_c/2) ≤ SERIES_MAX_EPSILON (all but the rings near the axis);
+    the other cut rings, and Lucy's kernel, are integrated with Gauss–Legendre over [0, θ_c], the
+    rule chosen (:func:`quadrature_rule`) from how far the Gaussian falls along the arc,
+    (h² − |R(0)|²)/2w² (≤ κ²/2); Lucy's with the finest rule. ``series``, ``terms``, ``coefficients`` and
+    ``series_scale`` = (2/π) A e^(−κ²/2) come from :meth:`Kernel.tables`.
     """
     near2 = (r - rho) * (r - rho) + dz * dz
-    h2 = h * h
-    if near2 >= h2:
+    room = h * h - near2
+    if room <= 0.0:
         return 0.0, 0.0, 0.0
     product = r * rho
+    if kind == GAUSSIAN and room <= 4.0 * SERIES_MAX_EPSILON * product:
+        return _cut_ring_series(series, terms, coefficients, series_scale, w, h, near2, product)
+    return _ring_moments_quadrature(kind, w, h, amplitude, near2, product, table_x, table_w)
+
+
+@nb.njit(cache=True)
+def _ring_moments_quadrature(kind, w, h, amplitude, near2, product, table_x, table_w):
+    """:func:`ring_moments` of a whole ring (Bessel closed form) or by Gauss–Legendre along the arc."""
+    h2 = h * h
     far2 = near2 + 4.0 * product
     if far2 <= h2:
         if kind == GAUSSIAN:

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import json
 import math
-import re
 import tomllib
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -24,23 +23,9 @@ from ..io.liggghts import list_liggghts_frames, read_liggghts
 from ..io.durable import durable_file, require_space
 from ..io.rundir import RunDirectory
 from ..io.snapshots import SnapshotSeries
-from .fields import Accumulator, Frame, frame_from_snapshot
+from .fields import Fields, Frame, frame_from_snapshot
 from .grids import parse_grid
 from .kernels import Kernel
-
-_LENGTH = re.compile(r"\s*([-+]?[0-9.]+(?:[eE][-+]?\d+)?)\s*(rb|r_b|m)?\s*")
-
-
-def parse_length(text: str, big_radius: float, name: str = "width") -> float:
-    """A length in metres from ``0.01``, ``0.01m``, ``2rb`` or ``0.5rb`` (multiples of r_b)."""
-    match = _LENGTH.fullmatch(str(text))
-    if not match:
-        raise ValueError(f"{name} {text!r} not understood: give metres (0.008) or multiples of r_b (0.5rb)")
-    value = float(match.group(1)) * (big_radius if match.group(2) in ("rb", "r_b") else 1.0)
-    if not (math.isfinite(value) and value > 0):
-        raise ValueError(f"{name} {text!r} must be a positive length")
-    return value
-
 
 @dataclass(frozen=True, eq=False)
 class Source:
@@ -110,8 +95,7 @@ def open_run(source: str | Path, t_min: float | None = None, t_max: float | None
 
     def load(k):
         snapshot = series.read(chosen[k]["index"])
-        frame = frame_from_snapshot(snapshot, species_mass[snapshot.species], species_radius)
-        return replace(frame, time=snapshot.time - opening)
+        return replace(frame_from_snapshot(snapshot, species_mass, species_radius), time=snapshot.time - opening)
 
     first = series.read(chosen[0]["index"])
     top = float((first.position[:, 2] + first.radius).max()) if len(first.radius) else big
@@ -143,7 +127,7 @@ def open_liggghts(particles: str | Path, pairs: str | Path | None = None, walls:
 
     def load(k):
         snapshot, mass = read_liggghts(particles, pairs, walls, frames[keep[k]][0], timestep=timestep)
-        return frame_from_snapshot(snapshot, mass, species_radius)
+        return frame_from_snapshot(snapshot, None, species_radius, mass=mass)
 
     rho = np.hypot(first.position[:, 0], first.position[:, 1]) + first.radius
     big = float(first.radius.max())
@@ -155,20 +139,29 @@ def open_liggghts(particles: str | Path, pairs: str | Path | None = None, walls:
                                              + ("" if timestep else " (time = step)"))
 
 
-def coarse_grain_source(source: Source, width: float, grid: str = "rz", cutoff: float | None = None,
-                     kernel: str = "gaussian", blocks: int = 5, species_resolved: bool = True,
-                     progress: Callable[[int, int], None] | None = None) -> xr.Dataset:
-    """Time-averaged fields of the selected snapshots (see :mod:`siloflow.cg.fields`)."""
-    chosen_kernel = Kernel(kernel, width, cutoff)
-    spacing = 0.5 * min(width, source.big_radius)
-    chosen_grid = parse_grid(grid, source.cylinder_radius, source.z_range, spacing)
-    accumulator = Accumulator(chosen_grid, chosen_kernel, source.species_radius, len(source.times), blocks,
-                              species_resolved)
+def suggested_spacing(kernel: Kernel, big_radius: float) -> float:
+    """min(w, r_b)/2 (m): the grid spacing the command line and the reproduction use by default, fine
+    enough to resolve the kernel and a particle."""
+    return 0.5 * min(kernel.width, big_radius)
+
+
+def coarse_grain_source(source: Source, kernel: Kernel, grid: str = "rz", spacing: float | None = None,
+                        blocks: int = 5, species_resolved: bool = True,
+                        progress: Callable[[int, int], None] | None = None) -> xr.Dataset:
+    """Time-averaged fields of the selected snapshots (see :class:`~siloflow.cg.Fields`) on the grid
+    ``grid`` (:func:`~siloflow.cg.parse_grid`) over the silo; a grid without counts (``rz``, ``xyz``)
+    has its points ``spacing`` (m) apart, which must then be given (see :func:`suggested_spacing`)."""
+    if spacing is None and ":" not in grid:
+        raise ValueError(f"grid {grid!r} has no point counts: give its spacing (e.g. suggested_spacing(kernel, r_b))")
+    if spacing is not None and not (math.isfinite(spacing) and spacing > 0):
+        raise ValueError(f"grid spacing must be a positive length, got {spacing!r}")
+    fields = Fields(parse_grid(grid, source.cylinder_radius, source.z_range, spacing), kernel,
+                    species_resolved=species_resolved)
     for k, frame in enumerate(source.frames()):
-        accumulator.add(frame)
+        fields.compute(frame, reset=False)
         if progress:
             progress(k + 1, len(source.times))
-    return accumulator.dataset({
+    return fields.dataset(blocks, {
         "source": str(source.path), "selection": source.description, "siloflow_version": version("siloflow"),
         "t_min": source.window[0], "t_max": source.window[1], "big_radius": source.big_radius,
     })

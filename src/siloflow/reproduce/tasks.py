@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numba
 
-from ..cg import coarse_grain_source, open_run, write_fields
+from ..cg import Gaussian, coarse_grain_source, open_run, suggested_spacing, write_fields
 from ..experiments import Config, RunError, SiloRun, config_from_dict
 from ..experiments.checkpoint import checkpoints
 from ..io.rundir import RunDirectory
@@ -79,7 +79,8 @@ def coarse_grain(run_directory: str | Path, path: str | Path, width: float, grid
         raise RunError(f"{files.path} has no summary.json: its discharge has not finished")
     t_min = None if summary["flow"].get("steady") else 0.25 * files.config_data()["protocol"]["discharge_duration"]
     source = open_run(run_directory, t_min=t_min)
-    dataset = coarse_grain_source(source, width, grid, blocks=blocks)
+    kernel = Gaussian(width)
+    dataset = coarse_grain_source(source, kernel, grid, suggested_spacing(kernel, source.big_radius), blocks=blocks)
     dataset.attrs["steady_window"] = int(bool(summary["flow"].get("steady")))
     path.parent.mkdir(parents=True, exist_ok=True)
     write_fields(dataset, path)
