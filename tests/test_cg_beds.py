@@ -189,3 +189,15 @@ def test_cg_command_on_a_run_and_on_liggghts_dumps(siloflow_bed, tmp_path, capsy
     spaced = tmp_path / "spaced.nc"  # a grid without counts takes its spacing from --spacing
     assert main(["cg", str(directory), "--width", "0.5rb", "--spacing", "2rb", "--out", str(spaced), "--plain"]) == 0
     assert xr.open_dataset(spaced, engine="h5netcdf").sizes["r"] == round(cylinder / (2 * r_b))
+
+
+def test_the_documented_example_on_a_liggghts_dump(monkeypatch, capsys):
+    """The Python example of docs/coarse-graining.md runs as written, from the repository root."""
+    root = Path(__file__).parents[1]
+    text = (root / "docs" / "coarse-graining.md").read_text()
+    example = text.split("## The Python API", 1)[1].split("```python", 1)[1].split("```", 1)[0]
+    monkeypatch.chdir(root)
+    namespace = {}
+    exec(compile(example, "docs/coarse-graining.md", "exec"), namespace)
+    assert 1e3 < float(capsys.readouterr().out) < 1e5  # the bed's largest contact pressure, Pa
+    assert namespace["ds"].attrs["blocks"] == 2 and namespace["fields"].frames == 2

@@ -104,7 +104,7 @@ def _support_intervals(r, z, sx, sy, sz, bx, by, bz, h2, intervals, samples):
     _SAMPLES points and found by the Illinois variant of regula falsi, so the kernel's jump at the
     edge of its support falls on an end of a quadrature interval, not inside it (an interval
     narrower than the sampling may be missed; it holds at most e^(−κ²/2) of the peak). ``samples``
-    holds ρ and (z − z)² at the _SAMPLES points (:func:`_branch_samples`), which do not depend on r."""
+    holds ρ(s) and (z − z(s))² at the _SAMPLES points (:func:`_branch_samples`), which do not depend on r."""
     count = 0
     previous = (r - samples[0, 0]) ** 2 + samples[0, 1] - h2
     inside_from = 0.0 if previous < 0.0 else -1.0
@@ -148,7 +148,7 @@ def _support_intervals(r, z, sx, sy, sz, bx, by, bz, h2, intervals, samples):
 
 @nb.njit(cache=True)
 def _branch_samples(z, sx, sy, sz, bx, by, bz, samples):
-    """ρ and (z − z)² at the _SAMPLES points s = k/(_SAMPLES − 1) of a branch, seen from the row z."""
+    """ρ(s) and (z − z(s))² at the _SAMPLES points s = k/(_SAMPLES − 1) of a branch, seen from the row z."""
     for k in range(_SAMPLES):
         s = k / (_SAMPLES - 1)
         x = sx - s * bx

@@ -54,6 +54,9 @@ class Kernel:
     def __hash__(self):
         return hash((type(self).__name__, self.width, self.cutoff))
 
+    def __reduce__(self):  # pickled by its arguments (dask ships kernels to its workers)
+        return (type(self), (self.width,) if self.kind == LUCY else (self.width, self.cutoff))
+
     def __repr__(self):
         return f"{type(self).__name__}({self.width!r}" + (f", cutoff={self.cutoff!r})" if self.kind == GAUSSIAN else ")")
 
