@@ -9,6 +9,7 @@ field, the per-species ones included.
     python benchmarks/cg.py                                   # 100,000 in R_c = 32 r_b, 64 x 256
     python benchmarks/cg.py --sizes 393216 --cylinder 64 --grid 128x256
     python benchmarks/cg.py --sizes 100000 --widths 0.5 2 --json
+    python benchmarks/cg.py --grid xz:128x256                 # a Cartesian slice y = 0
     python benchmarks/cg.py --baseline HEAD~1                 # the same cases with that commit too
 
 With ``--baseline REF`` each case runs in a fresh process for this checkout and for the commit REF
@@ -92,7 +93,7 @@ def measure(n: int, cylinder: float, grid_counts: str, width: float, spacing: fl
 
     frame = dense_snapshot(n, cylinder, np.random.default_rng(1), spacing)
     top = float(frame.position[:, 2].max() + R_B)
-    grid = parse_grid(f"rz:{grid_counts}", cylinder * R_B, (0.0, top), R_B)
+    grid = parse_grid(grid_counts if ":" in grid_counts else f"rz:{grid_counts}", cylinder * R_B, (0.0, top), R_B)
     timings = [_fields_of(frame, grid, width * R_B) for _ in range(2)]
     if save:
         timings[1][2].to_netcdf(save, engine="h5netcdf")
@@ -141,7 +142,7 @@ def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--sizes", type=int, nargs="+", default=[100_000])
     p.add_argument("--cylinder", type=float, default=32.0, help="silo radius in r_b")
-    p.add_argument("--grid", default="64x256", help="NRxNZ")
+    p.add_argument("--grid", default="64x256", help="NRxNZ (an (r, z) grid) or a full grid such as xz:128x256")
     p.add_argument("--widths", type=float, nargs="+", default=[0.5, 2.0], help="w in r_b")
     p.add_argument("--spacing", type=float, default=1.36, help="lattice spacing in r_b (sets the contact count)")
     p.add_argument("--baseline", help="a git commit to time side by side with this checkout")
