@@ -173,7 +173,8 @@ def test_cg_command_on_a_run_and_on_liggghts_dumps(siloflow_bed, tmp_path, capsy
                        (["--width", "1rb", "--t-min", "5"], "no discharge snapshot"),
                        (["--width", "1rb", "--phase", "gas"], "'gas'"), (["--width", "1rb", "--cutoff", "0.1"], "0.1"),
                        (["--width", "1rb", "--blocks", "0"], "0"), (["--width", "1rb", "--kernel", "lucy", "--cutoff", "3"], "3"),
-                       (["--width", "1rb", "--spacing=-1rb"], "--spacing '-1rb'")):
+                       (["--width", "1rb", "--spacing=-1rb"], "--spacing '-1rb'"),
+                       (["--width", "1rb", "--grid", "rz:10x16", "--spacing", "1rb"], "one or the other")):
         assert main(["cg", str(directory), *bad, "--out", str(tmp_path / "x.nc")]) == 2, bad
         err = capsys.readouterr().err
         assert words in err and err.count("\n") == 1, err

@@ -252,6 +252,8 @@ def _cmd_cg(args) -> int:
         raise RunError(f"--width {args.width}: w = {width:.4g} m is wider than the silo (R_c = "
                        f"{source.cylinder_radius:.4g} m); a field that smooth is one number")
     kernel = make_kernel(args.kernel, width, args.cutoff)
+    if args.spacing and ":" in args.grid:
+        raise RunError(f"--spacing {args.spacing}: the grid {args.grid} has its point counts; give one or the other")
     spacing = (parse_length(args.spacing, source.big_radius, "--spacing") if args.spacing
                else suggested_spacing(kernel, source.big_radius))
     out = Path(args.out) if args.out else source.path.parent / "fields.nc"
