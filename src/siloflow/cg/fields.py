@@ -47,7 +47,8 @@ class Frame:
     """One configuration to coarse-grain (SI units).
 
     position, velocity (N, 3); radius (N,); species (N,) int indices into the species table
-    ``species_radius``, ``species_mass`` (S,), which the frame carries so that nothing has to be
+    (negative: a particle in no species, counted in the totals only) ``species_radius``,
+    ``species_mass`` (S,), which the frame carries so that nothing has to be
     passed alongside it. ``mass`` (N,) defaults to species_mass[species]; given alone (LIGGGHTS
     dumps carry masses), the species' masses are the means over their particles. pair_index (M, 2)
     are row indices (not ids) of the two particles, pair_force (M, 3) the force on the first;
@@ -72,17 +73,19 @@ class Frame:
         n = len(self.position)
         species = np.asarray(self.species)
         n_species = len(self.species_radius)
-        if species.shape != (n,) or (n and (species.min() < 0 or species.max() >= n_species)):
+        if species.shape != (n,) or (n and species.max() >= n_species):
             raise ValueError(f"frame at t = {self.time}: species must be {n} indices into its {n_species} species")
-        if self.mass is None and self.species_mass is None:
-            raise ValueError(f"frame at t = {self.time}: give species_mass (or the particles' mass)")
+        if self.mass is None and (self.species_mass is None or (n and species.min() < 0)):
+            raise ValueError(f"frame at t = {self.time}: give species_mass (or the particles' mass, "
+                             f"if some particles have no species)")
         if self.species_mass is not None and len(self.species_mass) != n_species:
             raise ValueError(f"frame at t = {self.time}: {len(self.species_mass)} species masses for {n_species} species")
         if self.mass is None:
             object.__setattr__(self, "mass", np.asarray(self.species_mass, np.float64)[species])
         elif self.species_mass is None:
-            counts = np.bincount(species, minlength=n_species)
-            total = np.bincount(species, weights=self.mass, minlength=n_species)
+            known = species >= 0  # a negative species: a particle in no species (not resolved)
+            counts = np.bincount(species[known], minlength=n_species)
+            total = np.bincount(species[known], weights=np.asarray(self.mass)[known], minlength=n_species)
             object.__setattr__(self, "species_mass", np.where(counts > 0, total / np.maximum(counts, 1), np.nan))
 
     @property
