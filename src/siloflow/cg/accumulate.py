@@ -54,22 +54,30 @@ def _basis(x, y):
 
 
 @nb.njit(cache=True, inline="always")
-def _add_ring_tensor(target, index, base, fr, ft, fz, br, bt, bz, m0, m1, m2, scale):
-    """Ring average of scale·f⊗b in the cylindrical basis of the ring, with f, b in the basis of the
-    source point: the odd moments of the even kernel vanish, cos² → (M₀+M₂)/2, sin² → (M₀−M₂)/2."""
+def _add_ring_products(target, index, base, rr, tt, rt, tr, rz, tz, zr, zt, zz, m0, m1, m2, scale):
+    """Ring average of scale·f⊗b in the cylindrical basis of the ring, from the products of f and b
+    in the basis of the source point (rr = f_r b_r, rt = f_r b_θ, …): the odd moments of the even
+    kernel vanish, cos² → (M₀+M₂)/2, sin² → (M₀−M₂)/2."""
     cc = 0.5 * (m0 + m2) * scale
     ss = 0.5 * (m0 - m2) * scale
     c1 = m1 * scale
     c0 = m0 * scale
-    target[index, base + 0] += fr * br * cc + ft * bt * ss
-    target[index, base + 1] += fr * bt * cc - ft * br * ss
-    target[index, base + 2] += fr * bz * c1
-    target[index, base + 3] += ft * br * cc - fr * bt * ss
-    target[index, base + 4] += fr * br * ss + ft * bt * cc
-    target[index, base + 5] += ft * bz * c1
-    target[index, base + 6] += fz * br * c1
-    target[index, base + 7] += fz * bt * c1
-    target[index, base + 8] += fz * bz * c0
+    target[index, base + 0] += rr * cc + tt * ss
+    target[index, base + 1] += rt * cc - tr * ss
+    target[index, base + 2] += rz * c1
+    target[index, base + 3] += tr * cc - rt * ss
+    target[index, base + 4] += rr * ss + tt * cc
+    target[index, base + 5] += tz * c1
+    target[index, base + 6] += zr * c1
+    target[index, base + 7] += zt * c1
+    target[index, base + 8] += zz * c0
+
+
+@nb.njit(cache=True, inline="always")
+def _add_ring_tensor(target, index, base, fr, ft, fz, br, bt, bz, m0, m1, m2, scale):
+    """:func:`_add_ring_products` of f and b (each in the basis of the source point)."""
+    _add_ring_products(target, index, base, fr * br, ft * bt, fr * bt, ft * br, fr * bz, ft * bz, fz * br, fz * bt,
+                       fz * bz, m0, m1, m2, scale)
 
 
 @nb.njit(cache=True, inline="always")
@@ -191,26 +199,15 @@ def _branch_nodes(nodes, rule, s_lo, span, z, sx, sy, sz, bx, by, bz, fx, fy, fz
 @nb.njit(cache=True, inline="always")
 def _add_branch_nodes(total, nodes, count, kind, w, h, amplitude, r, table_x, table_w, series, terms, coefficients,
                       series_scale):
-    """Add the nodes' contact stress on the ring r to ``total`` (9,): the ring average of
-    weight·f ⊗ b with f, b in the basis of each node (see :func:`_add_ring_tensor`)."""
+    """Add the nodes' contact stress on the ring r to ``total`` (1, 9): the ring average of
+    weight·f ⊗ b with f, b in the basis of each node (:func:`_add_ring_products`)."""
     for q in range(count):
         m0, m1, m2 = ring_moments(kind, w, h, amplitude, r, nodes[q, 0], nodes[q, 1], table_x, table_w, series,
                                   terms, coefficients, series_scale)
         if m0 == 0.0:
             continue
-        weight = nodes[q, 2]
-        cc = 0.5 * (m0 + m2) * weight
-        ss = 0.5 * (m0 - m2) * weight
-        c1 = m1 * weight
-        total[0] += nodes[q, 3] * cc + nodes[q, 4] * ss
-        total[1] += nodes[q, 5] * cc - nodes[q, 6] * ss
-        total[2] += nodes[q, 7] * c1
-        total[3] += nodes[q, 6] * cc - nodes[q, 5] * ss
-        total[4] += nodes[q, 3] * ss + nodes[q, 4] * cc
-        total[5] += nodes[q, 8] * c1
-        total[6] += nodes[q, 9] * c1
-        total[7] += nodes[q, 10] * c1
-        total[8] += nodes[q, 11] * m0 * weight
+        _add_ring_products(total, 0, 0, nodes[q, 3], nodes[q, 4], nodes[q, 5], nodes[q, 6], nodes[q, 7], nodes[q, 8],
+                           nodes[q, 9], nodes[q, 10], nodes[q, 11], m0, m1, m2, nodes[q, 2])
 
 
 @nb.njit(cache=True, parallel=True)
@@ -261,7 +258,7 @@ def accumulate_axisymmetric(kind, w, h, amplitude, r_grid, z_grid, row_order, ta
         intervals = np.empty(2 * _SAMPLES)
         whole = np.empty((_MAX_NODES, _NODE_COLUMNS))
         part = np.empty((_MAX_NODES, _NODE_COLUMNS))
-        total = np.empty(9)
+        total = np.empty((1, 9))
         samples = np.empty((_SAMPLES, 2))
         first, last = _window(low_sorted, z - h - branch_reach, z + h)
         for k in range(first, last):
@@ -294,7 +291,7 @@ def accumulate_axisymmetric(kind, w, h, amplitude, r_grid, z_grid, row_order, ta
             for ir in range(lo, hi):
                 r = r_grid[ir]
                 for a in range(9):
-                    total[a] = 0.0
+                    total[0, a] = 0.0
                 farthest_start = max(abs(r - rho_start), abs(r - rho_start + bulge))
                 farthest_end = max(abs(r - rho_end), abs(r - rho_end + bulge))
                 if max(farthest_start * farthest_start + dz_start2, farthest_end * farthest_end + dz_end2) < h2:
@@ -318,7 +315,7 @@ def accumulate_axisymmetric(kind, w, h, amplitude, r_grid, z_grid, row_order, ta
                                           series, terms, coefficients, series_scale)
                 point = iz * n_r + ir
                 for a in range(9):
-                    out[point, _STRESS + a] += total[a]
+                    out[point, _STRESS + a] += total[0, a]
         first, last = _window(point_z_sorted, z - h, z + h)
         for k in range(first, last):
             p = point_order[k]

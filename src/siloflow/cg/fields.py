@@ -283,7 +283,7 @@ class Fields:
             raise TypeError(f"not a kernel: {kernel!r} (use Gaussian(w) or Lucy(w))")
         self.grid, self.kernel, self.species_resolved = grid, kernel, bool(species_resolved)
         self.memory_limit = memory_limit
-        self._check_memory(1, 0)
+        self._refuse_too_large(0)
         self._reset()
 
     def _reset(self):
@@ -294,12 +294,15 @@ class Fields:
         self._has_contacts = True
         self._mean = None
 
-    def _check_memory(self, parts: int, n_species: int) -> int:
-        needed = 8 * parts * math.prod(self.grid.shape) * (N_CHANNELS + n_species * N_SPECIES_CHANNELS)
-        if parts == 1 and needed > self.memory_limit:
+    def _frame_bytes(self, n_species: int) -> int:
+        """The memory one frame's primary fields take."""
+        return 8 * math.prod(self.grid.shape) * (N_CHANNELS + n_species * N_SPECIES_CHANNELS)
+
+    def _refuse_too_large(self, n_species: int):
+        needed = self._frame_bytes(n_species)
+        if needed > self.memory_limit:
             raise ValueError(f"grid {self.grid.describe()} with {n_species} species needs {needed / 2**30:.1f} GiB "
                              f"per frame: use a coarser grid or no per-species fields")
-        return needed
 
     def compute(self, frame: Frame, reset: bool = True) -> "Fields":
         """Coarse-grain ``frame``; with ``reset=False`` add it to the frames computed before
@@ -311,10 +314,10 @@ class Fields:
             raise ValueError(f"frame at t = {frame.time} has species radii {list(frame.species_radius)}, "
                              f"the frames before it {list(self._species_radius)}")
         n_species = len(frame.species_radius) if self.species_resolved else 0
-        self._check_memory(1, n_species)
+        self._refuse_too_large(n_species)
         self._parts.append(accumulate_frame(frame, self.grid, self.kernel, self.species_resolved))
         self._counts.append(1)
-        if self._check_memory(len(self._parts), n_species) > self.memory_limit and len(self._parts) > 1:
+        if len(self._parts) > 1 and len(self._parts) * self._frame_bytes(n_species) > self.memory_limit:
             self._merge_pairs()
         self._times.append(float(frame.time))
         self._species_radius = np.asarray(frame.species_radius, np.float64)
