@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 import xarray as xr
 
+from siloflow.analysis import findings as F
 from siloflow.analysis import read_table
 from siloflow.analysis.paper import axis_profile, orifice_profile
 from siloflow.experiments import RunError, SiloRun
@@ -42,6 +43,7 @@ cylinder_radius = 0.109375
 
 [run.protocol]
 settle_threshold = 1e-4
+clog_time = 2.0
 
 [run.material]
 youngs_modulus = 1.2e7
@@ -359,3 +361,83 @@ def test_cli_refuses_bad_input_and_another_plan_in_the_same_directory(sweep, tmp
     assert not (tmp_path / "y").exists()
     assert main(["reproduce", "--out", str(tmp_path), "--report-only"]) == 2
     assert "holds no sweep (sweep.json is missing)" in capsys.readouterr().err
+
+
+def test_each_finding_is_computed_from_the_tables_and_fields_it_names(sweep):
+    results, out, plan = sweep["results"], sweep["out"], sweep["plan"]
+    found = {f["number"]: f for f in json.loads((out / "tables.json").read_text())["findings"]}
+    assert set(found) == {"1a", "1b", "2", "3a", "3b", "3c", "3d", "3e", "3f", "4a", "4b", "5a", "5b", "5c", "5d",
+                          "6a", "6b", "6c"}
+    for f in found.values():
+        assert f["verdict"] in (F.HOLDS, F.FAILS, F.UNMEASURABLE) and f["criterion"] and f["quantity"], f
+        assert (f["verdict"] == F.UNMEASURABLE) == ("reason" in f), f
+    fine = results.fine_width
+    flows = {a: json.loads((out / "runs" / run_name(a, m) / "summary.json").read_text())["flow"]
+             for a in plan.apertures for m in ("remove",)}
+    sigmas = [(f["W_f"]["mean"] - f["W_r"]["mean"]) / np.hypot(f["W_f"]["uncertainty"], f["W_r"]["uncertainty"])
+              for f in flows.values() if f.get("steady") and f["W_r_stationary"]]
+    if sigmas:
+        assert found["1a"]["value"] == pytest.approx(max(abs(x) for x in sigmas))
+        assert found["1b"]["value"] == pytest.approx(np.mean([f["phi_bulk"]["mean"] for f in flows.values()
+                                                              if f.get("steady")]))
+    scaled, rms = [], []
+    for a in plan.apertures:
+        ds = xr.open_dataset(out / "fields" / fields_name(a, fine))
+        reinsert = json.loads((out / "runs" / run_name(a, "reinsert") / "summary.json").read_text())["flow"]
+        v = -orifice_profile(ds["velocity_z"])
+        phi = orifice_profile(ds["solid_fraction"])
+        R = a * R_B
+        scaled.append(reinsert["W_f"]["mean"] / (results.density * float(phi[0]) * float(v[0]) * np.pi * R**2))
+        inside = v["r"].values <= 0.9 * R
+        x = v["r"].values[inside] / R
+        rms.append(np.sqrt(np.mean((v.values[inside] / float(v[0]) - np.sqrt(1 - x**2)) ** 2)))
+        if a == plan.apertures[0]:
+            p = axis_profile(ds["contact_pressure"])
+            near = p.where((p["z"] >= 0) & (p["z"] <= 2 * R), drop=True).values
+            assert found["4a"]["per_aperture"][str(a)]["outlet_ratio"] == pytest.approx(near[0] / near.max())
+    assert found["2"]["values"] == pytest.approx(scaled)
+    assert found["3a"]["per_aperture"] == pytest.approx(rms)
+    assert found["3a"]["value"] == pytest.approx(max(rms))
+    h_c = {(e["aperture"], e["width"]): e["h_c"] for e in tables(results)["transition"]}
+    assert found["5c"]["h_c_over_R"] == pytest.approx([h_c[(a, fine)] / (a * R_B) for a in plan.apertures])
+    spans = [h_c[(results.main_aperture, w)] for w in plan.widths]
+    assert found["5d"]["value"] == pytest.approx((max(spans) - min(spans)) / R_B)
+    ds = results.fields_of(results.main_aperture, fine)
+    near = ds.isel(r=0).where((ds["z"] >= 0) & (ds["z"] <= 2 * results.main_aperture * R_B), drop=True)
+    assert found["6a"]["per_species"] == pytest.approx(near["partial_kinetic_pressure"].mean("z").values)
+    assert found["6b"]["per_species"] == pytest.approx(
+        near["partial_kinetic_pressure_per_solid_fraction"].mean("z").values)
+    page = (out / "report.html").read_text()
+    assert "The paper's findings" in page and all(f">{n}<" in page for n in found)
+
+
+def test_a_clogged_aperture_is_reported_and_left_out_while_the_others_finish(sweep, tmp_path, capsys):
+    """A sweep with an orifice smaller than all but the smallest particles: its runs stop as
+    clogged after protocol.clog_time without outflow, its fields are not made, the report and
+    the tables say why, the fits leave it out; the run still to do finishes."""
+    from siloflow.cli import main
+
+    out, plan = tmp_path / "clog", sweep["plan"]
+    shutil.copytree(sweep["out"] / "runs", out / "runs", ignore=shutil.ignore_patterns(run_name(4.0, "reinsert")))
+    plan_path = tmp_path / "plan.toml"
+    plan_path.write_text(PLAN.replace("apertures = [3.5, 4.0]", "apertures = [0.6, 3.5, 4.0]"))
+    assert main(["reproduce", "--plan", str(plan_path), "--out", str(out), "--workers", "2"]) == 0
+    printed = capsys.readouterr().out
+    t_d = np.sqrt(2 * R_B / 10.0)
+    for mode in ("remove", "reinsert"):
+        run = out / "runs" / run_name(0.6, mode)
+        summary = json.loads((run / "summary.json").read_text())
+        assert summary["clogged"]["clog_time"] == pytest.approx(2.0 * t_d)
+        flow = read_table(run / "flow.csv")
+        assert flow["no_outflow"][-1] >= 2.0 * t_d and flow["t"][-1] < plan.remove_duration
+        assert "clogged: no outflow since" in (run / "log.txt").read_text()
+        assert f"{run_name(0.6, mode)}: clogged" in printed
+        assert main(["info", str(run)]) == 0 and "clogged    no outflow since t = " in capsys.readouterr().out
+    assert f"{fields_name(0.6, plan.widths[0])}: clogged" in printed
+    assert not (out / "fields" / fields_name(0.6, plan.widths[0])).exists()
+    assert f"{run_name(4.0, 'reinsert')}: done in" in printed and f"{run_name(3.5, 'reinsert')}: already done" in printed
+    t = json.loads((out / "tables.json").read_text())
+    assert [e["aperture"] for e in t["excluded"]] == [0.6] and t["excluded"][0]["reason"].startswith("clogged")
+    assert all(0.6 not in f.get("apertures", []) for f in t["findings"])
+    page = (out / "report.html").read_text()
+    assert f"{fields_name(0.6, plan.widths[0])}: clogged: no outflow" in page and "Left out of every fit" in page

@@ -199,6 +199,9 @@ def _print_summary(summary: dict) -> None:
               f"(stationary: {flow['stationary']})")
     else:
         print("flow       no steady window found")
+    clog = summary.get("clogged")
+    if clog:
+        print(f"clogged    no outflow since t = {clog['last_outflow']:.4g} s (stopped at {clog['detected']:.4g} s)")
     for phase, s in summary["settling"].items():
         print(f"{phase:<10} settled {s['settled']} in {s['duration']:.4g} s (E_kin/E_pot {s['ratio']:.2g})")
 
@@ -504,7 +507,7 @@ def parser() -> argparse.ArgumentParser:
 
     rep = sub.add_parser("reproduce", help="the paper's figures: a sweep over orifice radii, coarse-grained, "
                                            "with report.html")
-    rep.add_argument("--preset", choices=["tiny", "small", "paper"], help="the scale (default tiny)")
+    rep.add_argument("--preset", choices=["tiny", "medium", "small", "paper"], help="the scale (default tiny)")
     rep.add_argument("--plan", help="TOML file of plan keys (may name its preset; see docs/reproduce.md)")
     rep.add_argument("--out", type=Path, required=True, help="sweep directory (an interrupted sweep continues)")
     rep.add_argument("--apertures", type=_lengths_in_rb, help="orifice radii in r_b, e.g. 3.5,4,4.5")

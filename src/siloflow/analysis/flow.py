@@ -64,7 +64,10 @@ def summarize_flow(table: dict[str, np.ndarray], cylinder_radius: float, density
     the free surface starts to move later than the outlet flow). W_f: block average of the per-row outlet flow over the steady window (its mean is exactly
     Δmass_out / Δt). W_r = v_s π R_c² ρ_p φ_bulk per block, v_s = −(slope of the mean
     free-surface height h_s fitted in the block), φ_bulk the block mean; mean and uncertainty
-    over the blocks. ``stationary`` compares the window's two halves (|Δ| ≤ 3 σ_Δ). With
+    over the blocks; ``W_r_stationary`` says whether the first and last ⌊blocks/2⌋ blocks of W_r
+    agree within 3σ (a surface that still accelerates does not). ``phi_bulk_rate`` is dφ_bulk/dt over the window and ``dilation_flow``
+    = −ρ_p π R_c² ⟨h_s⟩ dφ_bulk/dt the flow rate that a dilating bed hides from W_r (an
+    estimate: the whole bed taken to dilate at the slab's rate); W_f ≈ W_r + dilation_flow. ``stationary`` compares the window's two halves (|Δ| ≤ 3 σ_Δ). With
     ``surface=False`` (reinsert mode: the free surface does not descend) only W_f is summarised.
     """
     t, w = table["t"], table["W_f"]
@@ -98,4 +101,14 @@ def summarize_flow(table: dict[str, np.ndarray], cylinder_radius: float, density
     for name, values, unit in (("W_r", w_r, "kg/s"), ("v_s", v_s, "m/s"), ("phi_bulk", phi, "")):
         out[name] = {"mean": float(np.mean(values)),
                      "uncertainty": float(np.std(values, ddof=1) / math.sqrt(blocks)), "unit": unit}
+    # the surface of a tall bed starts to descend after the outlet flow and accelerates for a while
+    half = blocks // 2
+    early, late = np.mean(w_r[:half]), np.mean(w_r[-half:])
+    spread = float(np.std(w_r, ddof=1)) * math.sqrt(2 / half)
+    out["W_r_stationary"] = bool(abs(late - early) <= 3 * spread)
+    # a bed that dilates while it drains descends slower than its mass falls: W_r misses
+    # −ρ_p π R_c² h_s dφ_bulk/dt (the whole bed taken to dilate at the slab's rate)
+    rate = fit_slope(t[i0:i1], table["phi_bulk"][i0:i1])
+    out["phi_bulk_rate"] = {"mean": rate, "unit": "1/s"}
+    out["dilation_flow"] = {"mean": -density * area * float(np.mean(table["h_s"][i0:i1])) * rate, "unit": "kg/s"}
     return out

@@ -96,6 +96,8 @@ class ProtocolConfig(_Section):
     settle_max_time: float = Field(10.0, gt=0, description="give up settling after this long (s)")
     discharge_duration: float = Field(5.0, gt=0, description="simulated discharge time (s)")
     outlet_mode: Literal["remove", "reinsert"] = "remove"
+    clog_time: float = Field(5.0, gt=0, description="a discharge with no outflow for this long, in t_d = √(2 r_b/g), "
+                                                    "is clogged: it stops and says so")
 
 
 class NumericsConfig(_Section):

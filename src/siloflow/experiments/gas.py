@@ -1,4 +1,5 @@
-"""Initial conditions and particle placement: the granular gas (SPEC §5.1) and drops on the pile."""
+"""Initial conditions and particle placement: the granular gas (SPEC §5.1), drops on the pile and
+the re-entry of particles that left (reinsert mode, SPEC §4)."""
 
 from __future__ import annotations
 
@@ -6,6 +7,7 @@ import math
 
 import numpy as np
 
+from ..analysis.surface import dense_surface, ring_edges, ring_of
 from .config import GAS_GAP, MAX_GAS_SOLID_FRACTION, gas_layer
 
 
@@ -40,21 +42,22 @@ def granular_gas(count: int, radius: float, cylinder_radius: float, solid_fracti
 
 
 def drop_on_pile(positions: np.ndarray, radii: np.ndarray, new_radii: np.ndarray, cylinder_radius: float,
-                 rng: np.random.Generator, z_min: float = 0.0, falling: np.ndarray | None = None,
+                 rng: np.random.Generator, z_min: float = 0.0, loose: np.ndarray | None = None,
                  tries: int = 20) -> np.ndarray:
     """Positions for new spheres placed one by one at random (x, y) in the cylinder, each as low
     as it can be without touching a sphere already there (resting on the pile, SPEC §4 reinsert).
 
     For a new sphere of radius r at (x, y): z = max over pile spheres j with horizontal distance
     d_j < r + r_j of z_j + √((r + r_j)² − d_j²), and at least z_min + r; then 1e-3 r higher.
-    ``falling`` marks spheres that are not part of the pile (in flight): a new sphere does not
-    rest on them, and a position that would touch one is drawn again (up to ``tries`` times, then
-    it rests on them too). Resting on spheres in flight would stack each drop on the previous
-    ones and grow a rain of particles above the bed.
+    (x, y) is uniform over the disc the centres reach, so the drops spread over the whole
+    cross-section. ``loose`` marks spheres that are not part of the pile (in flight, or loose
+    above the dense bed): a new sphere does not rest on them, and a position that would touch one
+    is drawn again (up to ``tries`` times, then it rests on them too). Resting on loose spheres
+    would stack each drop on the previous ones and grow a heap of particles above the bed.
     """
     pos = np.asarray(positions, dtype=float)
     rad = np.asarray(radii, dtype=float)
-    flying = np.zeros(len(pos), bool) if falling is None else np.asarray(falling, bool)
+    flying = np.zeros(len(pos), bool) if loose is None else np.asarray(loose, bool)
     out = np.empty((len(new_radii), 3))
     for k, r in enumerate(np.asarray(new_radii, dtype=float)):
         reach = cylinder_radius - r
@@ -77,3 +80,21 @@ def drop_on_pile(positions: np.ndarray, radii: np.ndarray, new_radii: np.ndarray
         rad = np.append(rad, r)
         flying = np.append(flying, False)
     return out
+
+
+def reentry_positions(positions, radii, velocities, new_radii, cylinder_radius: float, layer: float,
+                      gravity: float, rng: np.random.Generator) -> np.ndarray:
+    """Where particles that left through the outlet re-enter, at rest (reinsert mode, SPEC §4):
+    at (x, y) uniform over the cross-section, resting on the dense bed (:func:`drop_on_pile`).
+
+    Loose spheres are not part of the pile: those faster than a free fall over ``layer`` (in
+    flight) and those more than half a layer above the dense surface of their ring
+    (:func:`~siloflow.analysis.surface.dense_surface`, rings and layers ``layer`` wide). A drop
+    resting on them would start a heap of loose particles that grows above the bed.
+    """
+    positions = np.asarray(positions, dtype=float)
+    loose = np.linalg.norm(velocities, axis=1) > math.sqrt(2 * gravity * layer)
+    edges = ring_edges(cylinder_radius, layer)
+    top = dense_surface(positions, radii, edges, layer)
+    loose |= positions[:, 2] > top[ring_of(positions[:, 0], positions[:, 1], edges)] + 0.5 * layer
+    return drop_on_pile(positions, radii, new_radii, cylinder_radius, rng, loose=loose)

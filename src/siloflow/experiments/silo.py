@@ -24,18 +24,18 @@ import numba
 import numpy as np
 
 from ..analysis.flow import fit_slope, summarize_flow
-from ..analysis.surface import free_surface, slab_solid_fraction
+from ..analysis.surface import dense_surface, free_surface, ring_edges, slab_solid_fraction
 from .._threading import threading_info
 from ..engine import Engine, NumericalError, resolve_device
 from ..io.rundir import RunDirectory, RunDirectoryError, os_error_line
 from ..io.snapshots import SnapshotSeries, SnapshotWriter
 from .checkpoint import CheckpointError, checkpoints, latest_checkpoint, set_aside, write_checkpoint
 from .config import Config, ConfigError, config_from_dict
-from .gas import drop_on_pile, granular_gas
+from .gas import granular_gas, reentry_positions
 
 PHASES = ("settle_monodisperse", "settle_polydisperse", "discharge", "done")
 FLOW_COLUMNS = ("t", "W_f", "W_r", "v_s", "h_s", "h_max", "phi_bulk", "n_in_silo", "n_particles",
-                "mass_in_silo", "mass_out", "E_kin", "E_rot", "E_pot")
+                "mass_in_silo", "mass_out", "E_kin", "E_rot", "E_pot", "no_outflow")
 SETTLE_COLUMNS = ("t", "phase", "E_kin", "E_rot", "E_pot", "ratio")
 HEADERS = {"settling.csv": ",".join(SETTLE_COLUMNS) + "\n", "flow.csv": ",".join(FLOW_COLUMNS) + "\n"}
 ROW_COUNTERS = {"settling.csv": "settle_rows", "flow.csv": "flow_rows"}
@@ -59,7 +59,7 @@ class _Silent:
 def _new_state() -> dict:
     return {"phase": PHASES[0], "row": 0, "flow_rows": 0, "settle_rows": 0, "snapshots": 0, "reinserted_mass": 0.0,
             "reinserted_count": 0, "mass_out": 0.0, "surface": [], "settling": {}, "wall_time": 0.0,
-            "discharge_start_step": None}
+            "discharge_start_step": None, "last_outflow": 0.0, "clogged": None}
 
 
 def _run_state(record: dict) -> dict:
@@ -241,6 +241,7 @@ class SiloRun:
         if existing:
             raise RunError(f"{files.path} already holds a run ({existing[0]}); resume it instead")
         tables = _checked_tables(f"bed {bed}", bed_files, record)
+        tables["flow.csv"] = HEADERS["flow.csv"]  # no rows before the opening; this version's columns
         state = _run_state(record)
         state["wall_time"] = 0.0  # the branch's own stepping; the bed's is in the bed's directory
         state["thread_steps"] = {}
@@ -449,13 +450,15 @@ class SiloRun:
         radii = engine.radii
         self.state["reinserted_mass"] += float(engine.masses[leaving].sum())
         self.state["reinserted_count"] += int(leaving.sum())
-        positions = engine.positions
-        # in flight: faster than a free fall over one largest diameter (the pile's surface is slower)
-        speed = np.linalg.norm(engine.velocities[~leaving], axis=1)
-        falling = speed > math.sqrt(4 * self.config.numerics.gravity * self.config.gas_radius)
-        new = drop_on_pile(positions[~leaving], radii[~leaving], radii[leaving], self.config.silo.cylinder_radius,
-                           self.rng, falling=falling)
+        new = reentry_positions(engine.positions[~leaving], radii[~leaving], engine.velocities[~leaving],
+                                radii[leaving], self.config.silo.cylinder_radius, self.surface_layer,
+                                self.config.numerics.gravity, self.rng)
         engine.relocate(engine.ids[leaving], new)
+
+    @property
+    def surface_layer(self) -> float:
+        """The rings' width and the layers' height of :func:`dense_surface` (m): one largest diameter."""
+        return 2 * self.config.gas_radius
 
     def _measure(self) -> dict:
         """One row of flow.csv (SPEC §6)."""
@@ -466,7 +469,9 @@ class SiloRun:
         mass_out = e.removed_mass + self.state["reinserted_mass"] + float(masses[~above].sum())
         h_s, h_max = free_surface(pos, radii, c.silo.cylinder_radius, 2 * c.gas_radius)
         m = c.measurements
-        z_high = h_s - m.bulk_slab_offset
+        # under the dense surface everywhere: a slab under the mean height would cut the crater
+        edges = ring_edges(c.silo.cylinder_radius, self.surface_layer)
+        z_high = float(dense_surface(pos, radii, edges, self.surface_layer).min()) - m.bulk_slab_offset
         z_low = max(0.0, z_high - m.bulk_slab_thickness)
         phi = slab_solid_fraction(pos, radii, c.silo.cylinder_radius, z_low, z_high) if z_high > z_low else 0.0
         t = (e.steps - self.state["discharge_start_step"]) * e.dt
@@ -475,10 +480,13 @@ class SiloRun:
         previous = self.state["mass_out"]
         self.state["mass_out"] = mass_out
         kinetic, rotational, potential = self._energies()
+        if mass_out > previous:
+            self.state["last_outflow"] = t
         return dict(t=t, W_f=(mass_out - previous) / self.row_time,
                     W_r=v_s * math.pi * c.silo.cylinder_radius**2 * self.species.density * phi, v_s=v_s, h_s=h_s,
                     h_max=h_max, phi_bulk=phi, n_in_silo=int(above.sum()), n_particles=e.n, mass_in_silo=mass_in,
-                    mass_out=mass_out, E_kin=kinetic, E_rot=rotational, E_pot=potential)
+                    mass_out=mass_out, E_kin=kinetic, E_rot=rotational, E_pot=potential,
+                    no_outflow=t - self.state["last_outflow"])
 
     def _discharge(self) -> None:
         c = self.config
@@ -487,6 +495,8 @@ class SiloRun:
             self.state["discharge_start_step"] = self.engine.steps
             self._log(f"orifice opened (R = {c.silo.orifice_radius:.4g} m)")
         rows = max(1, round(c.protocol.discharge_duration / self.row_time))
+        clog_time = c.protocol.clog_time * c.resolved()["t_d"]
+        self.state.setdefault("last_outflow", 0.0)  # a bed settled by an earlier version has none
         while self.state["row"] < rows:
             n = self.engine.n
             elapsed = self._advance()
@@ -498,6 +508,13 @@ class SiloRun:
                                  W_f=row["W_f"])
             self._status(t_discharge=row["t"], n_in_silo=row["n_in_silo"], W_f=row["W_f"])
             empty = row["n_in_silo"] == 0 and c.protocol.outlet_mode == "remove"
+            if row["no_outflow"] >= clog_time and not empty:
+                self.state["clogged"] = {"last_outflow": self.state["last_outflow"], "detected": row["t"],
+                                         "clog_time": clog_time}
+                self._log(f"clogged: no outflow since t = {self.state['last_outflow']:.4g} s "
+                          f"(protocol.clog_time = {c.protocol.clog_time:g} t_d = {clog_time:.3g} s); discharge stopped")
+                self._snapshot()
+                break
             if self.snapshot_rows and self.state["row"] % self.snapshot_rows == 0 and not empty:
                 self._snapshot()
             if empty:
@@ -515,7 +532,7 @@ class SiloRun:
         c = self.config
         flow = summarize_flow(self.files.table("flow.csv"), c.silo.cylinder_radius, self.species.density,
                               c.measurements.steady_blocks, surface=c.protocol.outlet_mode == "remove")
-        return {"flow": flow, "settling": self.state["settling"],
+        return {"flow": flow, "settling": self.state["settling"], "clogged": self.state.get("clogged"),
                 "discharged_mass": self.state["mass_out"],
                 "particles_left": self.engine.n, "simulated_time": self.engine.time, "steps": self.engine.steps,
                 "wall_time": self.state["wall_time"], "threads": self.thread_report(),
@@ -592,7 +609,7 @@ class SiloRun:
         return summary
 
 
-DISCHARGE_KEYS = {"silo": ("orifice_radius",), "protocol": ("discharge_duration", "outlet_mode"),
+DISCHARGE_KEYS = {"silo": ("orifice_radius",), "protocol": ("discharge_duration", "outlet_mode", "clog_time"),
                   "output": ("snapshot_interval", "keep_checkpoints", "snapshot_contacts"),
                   "measurements": ("surface_window", "bulk_slab_offset", "bulk_slab_thickness", "steady_blocks")}
 

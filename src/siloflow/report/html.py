@@ -30,6 +30,8 @@ figure img { max-width: 100%; border: 1px solid #ddd; }
 figcaption { font-size: 0.9em; color: #444; }
 pre { background: #f6f6f6; padding: 0.8em; overflow-x: auto; font-size: 0.8em; }
 .failed { color: #a00; }
+.holds { color: #070; font-weight: bold; } .fails { color: #a00; font-weight: bold; } .unmeasurable { color: #666; }
+td:nth-child(2), td:nth-child(3), td:nth-child(5) { text-align: left; }
 """
 
 
@@ -104,6 +106,21 @@ def _fit_rows(t) -> str:
     return "".join(parts)
 
 
+VERDICT_STYLE = {"holds": "holds", "does not hold": "fails", "not measurable at this scale": "unmeasurable"}
+
+
+def _findings_rows(t) -> str:
+    rows = []
+    for f in t["findings"]:
+        verdict = html.escape(f["verdict"]) + (f" ({html.escape(f['reason'])})" if f.get("reason") else "")
+        value = _fmt(f["value"], f["uncertainty"], 3)
+        if "k" in f:  # Beverloo: C and k side by side
+            value += f"; k = {_fmt(f['k'], f['k_uncertainty'], 3)}"
+        rows.append([f["number"], html.escape(f["finding"]), html.escape(f["quantity"]), value,
+                     html.escape(f["criterion"]), f"<span class='{VERDICT_STYLE[f['verdict']]}'>{verdict}</span>"])
+    return _table(["", "finding (paper)", "quantity", "value", "criterion", "verdict"], rows)
+
+
 def _transition_rows(t) -> str:
     rows = [[f"{e['aperture']:g}", f"{e['width']:g}", _fmt(e["h_c"], None, 3), _fmt(e["h_c_over_R"], None, 3)]
             for e in t["transition"]]
@@ -134,11 +151,17 @@ def build_report(directory: str | Path, failed: dict | None = None) -> Path:
              f"t_d = √(2 r_b/g) = {results.t_d:.4g} s; apertures standing for the paper's 12 r_b, 12 r_m, 12 r_s: "
              f"{', '.join(f'{a:g}' for a in results.reference_apertures)} r_b.</p>"]
     problems = dict(failed or {})
-    problems.update({name: "missing" for name in results.missing if name not in problems})
+    problems.update({name: why for name, why in results.missing.items() if name not in problems})
     if problems:
         items = "".join(f"<li>{html.escape(k)}: {html.escape(v)}</li>" for k, v in problems.items())
         parts.append(f"<div class='failed'><h2>Not available</h2><ul>{items}</ul></div>")
-    parts += ["<h2>Flow rate and the orifice</h2>",
+    excluded = "".join(f"<li>R = {e['aperture']:g} r_b: {html.escape(e['reason'])}</li>" for e in t["excluded"])
+    parts += ["<h2>The paper's findings</h2>",
+              "<p>Each finding of the paper with the quantity that tests it, its value (± its standard error "
+              "where it has one), the criterion and the verdict. The criteria are in "
+              "<code>siloflow.analysis.findings</code> and docs/reproduce.md.</p>", _findings_rows(t),
+              f"<p>Left out of every fit and finding:</p><ul>{excluded}</ul>" if excluded else "",
+              "<h2>Flow rate and the orifice</h2>",
               "<p>W_f, W_r and φ_bulk: steady window of the remove-mode discharge (block averages); "
               "W_f reinsert: the long reinsert-mode discharge; φ_c(0), v_z(0) and the profile residual: "
               f"fields at z = 0 with w = {results.fine_width:g} r_b.</p>", _aperture_rows(t),

@@ -128,13 +128,25 @@ def _triplet(reference: float) -> list[float]:
 PLANS: dict[str, dict] = {
     # 3,000 particles in R_c = 12 r_b (the run preset tiny with a wider silo); 12 r_x scaled by
     # 7/12, so that the smallest aperture, 7 × 9/16 = 3.94 r_b, still flows (3.4 r_b clogs);
-    # about 21 minutes on 2 cores.
+    # about 8 minutes on 2 cores. Too small for the paper's findings to show (see medium).
     "tiny": {
         "run_preset": "tiny",
         "run": {"particles": {"count": 3000}, "silo": {"cylinder_radius": 12 / 64}},
         "reference_aperture": 7.0, "apertures": sorted(_triplet(7.0) + [4.5, 6.25]),
         "widths": [0.5, 1.0, 2.0],
         "remove_duration": 0.6, "reinsert_duration": 1.2, "snapshot_interval": 0.04,
+    },
+    # 12,000 particles in R_c = 16 r_b: the silo is at least 4 R wide for every aperture
+    # (R ≤ 8 r_b), the bed about 3 R_c tall; 12 r_x scaled by 2/3 (8, 6.25, 4.5 r_b) and three
+    # more apertures from 4 r_b; the soft particles of the run preset tiny (Y = 120 MPa). The
+    # remove runs last 1.2 s: the surface of this bed accelerates for about 0.5 s after the
+    # opening. Sized to run within 90 minutes on 2 cores (docs/reproduce.md).
+    "medium": {
+        "run_preset": "tiny",
+        "run": {"particles": {"count": 12_000}, "silo": {"cylinder_radius": 16 / 64}},
+        "reference_aperture": 8.0, "apertures": sorted(set(_triplet(8.0) + [4.0, 5.5, 7.0])),
+        "widths": [0.5, 1.0, 2.0],
+        "remove_duration": 1.2, "reinsert_duration": 1.2, "snapshot_interval": 0.025,
     },
     # 30,000 particles in R_c = 20 r_b; 12 r_x scaled by 3/4; hours on a CPU.
     "small": {

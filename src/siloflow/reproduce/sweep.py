@@ -23,6 +23,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
+import numba
+
 from .plan import Plan, PlanError, fields_name, make_plan, run_name
 from .tasks import coarse_grain, discharge, settle_bed
 
@@ -92,7 +94,7 @@ def run_sweep(plan: Plan, out: str | Path, scheduler: str | None = None, workers
     runs alone, every core); on another cluster every core of its worker's machine."""
     from dask.distributed import as_completed
 
-    cores = os.cpu_count() or 1
+    cores = min(os.cpu_count() or 1, numba.config.NUMBA_NUM_THREADS)  # NUMBA_NUM_THREADS caps every task
     workers = workers or cores
     if workers < 1:
         raise PlanError(f"--workers {workers!r} must be at least 1")
@@ -135,8 +137,10 @@ def run_sweep(plan: Plan, out: str | Path, scheduler: str | None = None, workers
                 continue
             result = future.result()
             outcome.done[name] = result
-            log(f"{stamp} " + ("already done" if result.get("skipped") else
-                              f"done in {result['task_time']:.1f} s"))
+            if result.get("clogged"):
+                log(f"{stamp} clogged" + ("" if result.get("skipped") else f" (in {result['task_time']:.1f} s)"))
+            else:
+                log(f"{stamp} " + ("already done" if result.get("skipped") else f"done in {result['task_time']:.1f} s"))
     finally:
         client.close()
         if cluster is not None:

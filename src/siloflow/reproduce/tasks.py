@@ -53,20 +53,22 @@ def discharge(plan: Plan, bed: str | Path, directory: str | Path, aperture: floa
         _check_same(files, config)
     summary = files.summary()
     if summary is not None:
-        return {**summary, "task": files.path.name, "skipped": True}
+        return {**summary, "task": files.path.name, "skipped": True, "clogged": bool(summary.get("clogged"))}
     if checkpoints(files.checkpoints):
         run = SiloRun.resume(directory, threads=threads)
     else:
         files.move_aside()  # a branch interrupted before its first checkpoint: start it again
         run = SiloRun.branch(bed, config, directory, threads=threads)
     summary = run.run()
-    return {**summary, "task": directory.name, "skipped": False, "task_time": time.perf_counter() - start}
+    return {**summary, "task": directory.name, "skipped": False, "task_time": time.perf_counter() - start,
+            "clogged": bool(summary.get("clogged"))}
 
 
 def coarse_grain(run_directory: str | Path, path: str | Path, width: float, grid: str = "rz", blocks: int = 5,
                  threads: int | None = None, _after=None) -> dict:
     """Time-averaged fields of a discharge's steady window (the whole discharge after its first
-    quarter when no steady window was found) with kernel width ``width`` (m), to ``path``."""
+    quarter when no steady window was found) with kernel width ``width`` (m), to ``path``;
+    nothing for a discharge that clogged."""
     path = Path(path)
     if path.exists():
         return {"task": path.name, "skipped": True}
@@ -77,6 +79,8 @@ def coarse_grain(run_directory: str | Path, path: str | Path, width: float, grid
     summary = files.summary()
     if summary is None:
         raise RunError(f"{files.path} has no summary.json: its discharge has not finished")
+    if summary.get("clogged"):  # no flow to average: the report says why the fields are not there
+        return {"task": path.name, "skipped": True, "clogged": True}
     t_min = None if summary["flow"].get("steady") else 0.25 * files.config_data()["protocol"]["discharge_duration"]
     source = open_run(run_directory, t_min=t_min)
     kernel = Gaussian(width)
