@@ -140,7 +140,7 @@ PLANS: dict[str, dict] = {
     # (R ≤ 8 r_b), the bed about 3 R_c tall; 12 r_x scaled by 2/3 (8, 6.25, 4.5 r_b) and three
     # more apertures from 4 r_b; the soft particles of the run preset tiny (Y = 120 MPa). The
     # remove runs last 1.2 s: the surface of this bed accelerates for about 0.5 s after the
-    # opening. Sized to run within 90 minutes on 2 cores (docs/reproduce.md).
+    # opening. About 100 minutes on 2 cores by its task times (docs/reproduce.md).
     "medium": {
         "run_preset": "tiny",
         "run": {"particles": {"count": 12_000}, "silo": {"cylinder_radius": 16 / 64}},
