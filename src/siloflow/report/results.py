@@ -245,9 +245,10 @@ def findings(results: SweepResults, t: dict) -> list[dict]:
     balance["W_r_not_stationary"] = [r["aperture"] for r in rows if math.isfinite(r["W_r"]) and not r["W_r_stationary"]]
     add("1a", "W_f = W_r in the steady discharge (weak segregation)", "largest |W_f − W_r|/σ over the apertures "
         "whose W_r is stationary", balance, [r["aperture"] for r in steady])
+    measured = [r for r in rows if math.isfinite(r["phi_bulk"])]
     add("1b", "φ_bulk = 0.60 ± 0.02", "mean φ_bulk of the remove runs",
-        F.bulk_fraction([r["phi_bulk"] for r in rows], [r["phi_bulk_uncertainty"] for r in rows]),
-        [r["aperture"] for r in rows])
+        F.bulk_fraction([r["phi_bulk"] for r in measured], [r["phi_bulk_uncertainty"] for r in measured]),
+        [r["aperture"] for r in measured])
 
     scaled, scaled_err = [], []
     for r in fielded:
