@@ -467,7 +467,7 @@ class SiloRun:
         above = pos[:, 2] >= 0
         mass_in = float(masses[above].sum())
         mass_out = e.removed_mass + self.state["reinserted_mass"] + float(masses[~above].sum())
-        h_s, h_max = free_surface(pos, radii, c.silo.cylinder_radius, 2 * c.gas_radius)
+        h_s, h_max = free_surface(pos, radii, c.silo.cylinder_radius, self.surface_layer)
         m = c.measurements
         # under the dense surface everywhere: a slab under the mean height would cut the crater
         edges = ring_edges(c.silo.cylinder_radius, self.surface_layer)

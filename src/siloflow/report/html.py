@@ -14,6 +14,7 @@ import time
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 
+from ..analysis import findings as F
 from ..io.rundir import RunDirectory
 from .figures import CAPTIONS, FIGURES
 from .results import SweepResults, load_results, tables
@@ -106,7 +107,7 @@ def _fit_rows(t) -> str:
     return "".join(parts)
 
 
-VERDICT_STYLE = {"holds": "holds", "does not hold": "fails", "not measurable at this scale": "unmeasurable"}
+VERDICT_STYLE = {F.HOLDS: "holds", F.FAILS: "fails", F.UNMEASURABLE: "unmeasurable"}
 
 
 def _findings_rows(t) -> str:

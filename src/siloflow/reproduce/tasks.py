@@ -53,15 +53,14 @@ def discharge(plan: Plan, bed: str | Path, directory: str | Path, aperture: floa
         _check_same(files, config)
     summary = files.summary()
     if summary is not None:
-        return {**summary, "task": files.path.name, "skipped": True, "clogged": bool(summary.get("clogged"))}
+        return {**summary, "task": files.path.name, "skipped": True}
     if checkpoints(files.checkpoints):
         run = SiloRun.resume(directory, threads=threads)
     else:
         files.move_aside()  # a branch interrupted before its first checkpoint: start it again
         run = SiloRun.branch(bed, config, directory, threads=threads)
     summary = run.run()
-    return {**summary, "task": directory.name, "skipped": False, "task_time": time.perf_counter() - start,
-            "clogged": bool(summary.get("clogged"))}
+    return {**summary, "task": directory.name, "skipped": False, "task_time": time.perf_counter() - start}
 
 
 def coarse_grain(run_directory: str | Path, path: str | Path, width: float, grid: str = "rz", blocks: int = 5,
