@@ -60,15 +60,12 @@ else:
 _CALL = re.compile(r"^(\d+)\s+(\w+)\((.*)$")  # with -f strace starts each line with the thread's id
 
 
-def _python() -> str:
-    return os.path.realpath(sys.executable)  # not a shim script: its own processes would be traced
-
-
 def run_driver(directory: Path, mode: str, inject: tuple[str, int] | None = None, trace: Path | None = None,
                timeout: float = 600) -> int:
     """Run the small run (``mode`` "create" or "resume") in ``directory``, under strace when a
     trace or a kill point is asked for; returns the exit status (-9 or 137: killed)."""
-    command = [_python(), "-c", DRIVER, str(directory), mode, json.dumps(CONFIG)]
+    # sys.executable as started, not resolved: a venv's python links to the base interpreter
+    command = [sys.executable, "-c", DRIVER, str(directory), mode, json.dumps(CONFIG)]
     if inject or trace:
         # -f: every thread (strace 6.1 does not deliver injected signals with --seccomp-bpf)
         prefix = ["strace", "-qq", "-f", "-e", "trace=" + ",".join(SYSCALLS)]
