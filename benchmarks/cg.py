@@ -11,6 +11,11 @@ field, the per-species ones included.
     python benchmarks/cg.py --sizes 100000 --widths 0.5 2 --json
     python benchmarks/cg.py --grid xz:128x256                 # a Cartesian slice y = 0
     python benchmarks/cg.py --baseline HEAD~1                 # the same cases with that commit too
+    python benchmarks/cg.py --kinetic mean-field instantaneous --kernel paper-gaussian
+
+``--kinetic`` names the definitions of the kinetic stresses to time (the instantaneous one forms
+them per snapshot at points around each ring; the mean-field one is the linear fields alone);
+``--kernel`` is a kernel of ``siloflow.cg.make_kernel`` (widths in its own convention).
 
 With ``--baseline REF`` each case runs in a fresh process for this checkout and for the commit REF
 (checked out in a temporary git worktree), one after the other, and both times are printed side by
@@ -66,14 +71,18 @@ def dense_snapshot(n: int, cylinder_rb: float, rng, spacing_rb: float = 1.36):
                  wall_point=wall_point)
 
 
-def _fields_of(frame, grid, width):
+def _fields_of(frame, grid, width, kinetic, kernel_name):
     """Time one snapshot's fields: (seconds for the fields, seconds with the Dataset, the Dataset).
-    Written for this version's API (Fields, Gaussian) and the one before it (Accumulator, Kernel)."""
+    Written for this version's API (Fields, make_kernel), the one before the kinetic definitions
+    (which had only the mean-field one) and the one before that (Accumulator, Kernel)."""
+    import inspect
+
     import siloflow.cg as cg
 
     if hasattr(cg, "Fields"):
-        kernel = cg.Gaussian(width)
-        fields = cg.Fields(grid, kernel)
+        kernel = cg.make_kernel(kernel_name, width)
+        chosen = {"kinetic": kinetic} if "kinetic" in inspect.signature(cg.Fields).parameters else {}
+        fields = cg.Fields(grid, kernel, **chosen)
         start = time.perf_counter()
         fields.compute(frame)
         accumulate = time.perf_counter() - start
@@ -87,27 +96,30 @@ def _fields_of(frame, grid, width):
     return accumulate, time.perf_counter() - start, dataset
 
 
-def measure(n: int, cylinder: float, grid_counts: str, width: float, spacing: float, save: str | None = None) -> dict:
+def measure(n: int, cylinder: float, grid_counts: str, width: float, spacing: float, kinetic: str, kernel: str,
+            save: str | None = None) -> dict:
     """One case, timed twice in this process (the first call compiles)."""
     from siloflow.cg import parse_grid
 
     frame = dense_snapshot(n, cylinder, np.random.default_rng(1), spacing)
     top = float(frame.position[:, 2].max() + R_B)
     grid = parse_grid(grid_counts if ":" in grid_counts else f"rz:{grid_counts}", cylinder * R_B, (0.0, top), R_B)
-    timings = [_fields_of(frame, grid, width * R_B) for _ in range(2)]
+    timings = [_fields_of(frame, grid, width * R_B, kinetic, kernel) for _ in range(2)]
     if save:
         timings[1][2].to_netcdf(save, engine="h5netcdf")
     return {"particles": n, "contacts": len(frame.pair_index), "wall_contacts": len(frame.wall_index),
-            "grid": grid.describe(), "width_rb": width, "threads": numba.get_num_threads(),
+            "grid": grid.describe(), "width_rb": width, "kernel": kernel, "kinetic": kinetic,
+            "threads": numba.get_num_threads(),
             "accumulate_s": round(timings[1][0], 3), "total_s": round(timings[1][1], 3),
             "first_call_s": round(timings[0][1], 3)}
 
 
-def _in_process(source: Path, args, n: int, width: float, save: str) -> dict:
+def _in_process(source: Path, args, n: int, width: float, kinetic: str, save: str) -> dict:
     """Run one case in a fresh Python whose siloflow is the one under ``source``/src."""
     env = {**os.environ, "PYTHONPATH": str(source / "src")}
     command = [sys.executable, __file__, "--worker", "--sizes", str(n), "--widths", str(width), "--cylinder",
-               str(args.cylinder), "--grid", args.grid, "--spacing", str(args.spacing), "--save", save]
+               str(args.cylinder), "--grid", args.grid, "--spacing", str(args.spacing), "--kinetic", kinetic,
+               "--kernel", args.kernel, "--save", save]
     done = subprocess.run(command, env=env, capture_output=True, text=True, check=False)
     if done.returncode:
         raise SystemExit(f"{source}: {done.stderr.strip().splitlines()[-1] if done.stderr.strip() else done.returncode}")
@@ -133,7 +145,8 @@ def _difference(a: str, b: str) -> float:
 
 
 def _print(row: dict, label: str = ""):
-    print(f"{label}N = {row['particles']:>7,}  contacts {row['contacts']:>9,}  {row['grid']}  w = {row['width_rb']:g} r_b  "
+    print(f"{label}N = {row['particles']:>7,}  contacts {row['contacts']:>9,}  {row['grid']}  {row['kernel']} "
+          f"w = {row['width_rb']:g} r_b  {row['kinetic']}  "
           f"{row['threads']} threads: {row['total_s']:.2f} s per snapshot "
           f"(fields {row['accumulate_s']:.2f} s; first call {row['first_call_s']:.1f} s)", flush=True)
 
@@ -145,19 +158,23 @@ def main():
     p.add_argument("--grid", default="64x256", help="NRxNZ (an (r, z) grid) or a full grid such as xz:128x256")
     p.add_argument("--widths", type=float, nargs="+", default=[0.5, 2.0], help="w in r_b")
     p.add_argument("--spacing", type=float, default=1.36, help="lattice spacing in r_b (sets the contact count)")
+    p.add_argument("--kinetic", nargs="+", default=["instantaneous"], choices=["instantaneous", "mean-field"])
+    p.add_argument("--kernel", default="gaussian", help="gaussian, paper-gaussian or lucy")
     p.add_argument("--baseline", help="a git commit to time side by side with this checkout")
     p.add_argument("--json", action="store_true")
     p.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("--save", help=argparse.SUPPRESS)
     args = p.parse_args()
     if args.worker:
-        print(json.dumps(measure(args.sizes[0], args.cylinder, args.grid, args.widths[0], args.spacing, args.save)))
+        print(json.dumps(measure(args.sizes[0], args.cylinder, args.grid, args.widths[0], args.spacing, args.kinetic[0],
+                                 args.kernel, args.save)))
         return
     if not args.baseline:
         for n in args.sizes:
             for width in args.widths:
-                row = measure(n, args.cylinder, args.grid, width, args.spacing)
-                print(json.dumps(row), flush=True) if args.json else _print(row)
+                for kinetic in args.kinetic:
+                    row = measure(n, args.cylinder, args.grid, width, args.spacing, kinetic, args.kernel)
+                    print(json.dumps(row), flush=True) if args.json else _print(row)
         return
     with tempfile.TemporaryDirectory() as scratch:
         baseline = Path(scratch) / "baseline"
@@ -165,9 +182,9 @@ def main():
                        check=True, capture_output=True)
         try:
             for n in args.sizes:
-                for width in args.widths:
-                    before = _in_process(baseline, args, n, width, f"{scratch}/before.nc")
-                    after = _in_process(REPOSITORY, args, n, width, f"{scratch}/after.nc")
+                for width, kinetic in ((w, k) for w in args.widths for k in args.kinetic):
+                    before = _in_process(baseline, args, n, width, kinetic, f"{scratch}/before.nc")
+                    after = _in_process(REPOSITORY, args, n, width, kinetic, f"{scratch}/after.nc")
                     difference = _difference(f"{scratch}/after.nc", f"{scratch}/before.nc")
                     if args.json:
                         print(json.dumps({"before": before, "after": after, "largest_difference": difference}), flush=True)

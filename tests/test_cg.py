@@ -1,4 +1,4 @@
-"""Coarse-graining (SPEC §7): kernels, exact identities, brute-force references, settled beds, CLI."""
+"""Coarse-graining (docs/coarse-graining.md): kernels, exact identities, brute-force references, settled beds, CLI."""
 
 import ast
 import math
@@ -9,9 +9,10 @@ import pytest
 from scipy.integrate import quad
 from scipy.special import ive
 
-from siloflow.cg import (AxisymmetricGrid, CartesianGrid, Fields, Frame, Gaussian, Lucy, coarse_grain, derive,
-                         make_kernel, parse_grid)
+from siloflow.cg import (AxisymmetricGrid, CartesianGrid, Fields, Frame, Gaussian, Lucy, PaperGaussian, coarse_grain,
+                         derive, make_kernel, parse_grid)
 from siloflow.cli import parse_length
+from siloflow.cg.accumulate import N_CHANNELS, N_SPECIES_CHANNELS
 from siloflow.cg.fields import accumulate_frame
 from siloflow.cg.kernels import (SERIES_CELLS, SERIES_TERMS, _g_values, quadrature_table, ring_moments, scaled_bessel_i012,
                                  segment_integral, series_table)
@@ -68,6 +69,22 @@ def test_kernel_normalised_over_its_truncated_support(name, cutoff):
     if name == "lucy":  # the same per-axis standard deviation w as the Gaussian
         variance = quad(lambda r: 4 * np.pi * r**4 * float(phi(np.array(r))), 0, kernel.support)[0] / 3
         assert math.sqrt(variance) == pytest.approx(kernel.width, rel=1e-10)
+
+
+def test_paper_kernel_is_a_gaussian_of_sigma_sqrt2_w_cut_at_4w():
+    """The paper's φ(R) = A exp(−(R/2w)²) for R < 4w, normalised by a radial quadrature of that very
+    expression, is the Gaussian of standard deviation √2 w cut at 2√2 of them."""
+    w = 0.003
+    kernel = PaperGaussian(w)
+    assert kernel.sigma == pytest.approx(math.sqrt(2) * w, rel=1e-15) and kernel.support == pytest.approx(4 * w)
+    assert kernel.convention == "paper" and Gaussian(w).convention == Lucy(w).convention == "standard-deviation"
+    norm = quad(lambda r: 4 * np.pi * r * r * math.exp(-(r / (2 * w)) ** 2), 0, 4 * w, epsabs=0, epsrel=1e-13)[0]
+    d = np.linspace(0, 1.1 * kernel.support, 44)
+    np.testing.assert_allclose(kernel(d), np.where(d < 4 * w, np.exp(-(d / (2 * w)) ** 2) / norm, 0.0), rtol=1e-12)
+    np.testing.assert_allclose(kernel(d), Gaussian(math.sqrt(2) * w, 2 * math.sqrt(2))(d), rtol=1e-12)
+    assert make_kernel("paper-gaussian", w) == kernel != Gaussian(w)
+    with pytest.raises(ValueError, match="cutoff 3.*paper-gaussian"):
+        make_kernel("paper-gaussian", w, 3.0)
 
 
 def test_bad_kernels_are_refused():
@@ -213,22 +230,75 @@ def test_species_fields_sum_to_the_totals(rng):
         assert _relative(ds.kinetic_pressure, -np.trace(ds.kinetic_stress.values, axis1=-2, axis2=-1) / 3) < tol
 
 
-def test_rigid_translation_has_no_kinetic_stress(rng):
-    """σ^k ≡ 0 when every particle moves with the same velocity: any on a Cartesian grid; along the
-    axis on an (r, z) grid (a sideways translation is not axisymmetric, and its azimuthal average
-    is a genuine velocity fluctuation about V = 0)."""
+@pytest.mark.parametrize("kinetic", ["instantaneous", "mean-field"])
+def test_rigid_translation_has_no_kinetic_stress(rng, kinetic):
+    """σ^k ≡ 0 when every particle moves with the same velocity: any on a Cartesian grid. On an
+    (r, z) grid also any for the instantaneous stresses, formed at points around each ring; only
+    along the axis for the mean-field ones (their ring average of a sideways translation is a
+    velocity fluctuation about the ring's V = 0)."""
     frame = random_frame(rng)
     n = len(frame.mass)
+    along = [0.3, -0.2, -1.1] if kinetic == "instantaneous" else [0, 0, -1.1]
     for grid, velocity in ((CartesianGrid(x=np.linspace(-0.04, 0.04, 9), y=np.linspace(-0.04, 0.04, 8),
                                           z=np.linspace(0, 0.05, 7)), [0.3, -0.2, -1.1]),
-                           (AxisymmetricGrid(r=np.linspace(0, CYLINDER, 10), z=np.linspace(0, 0.05, 8)), [0, 0, -1.1])):
+                           (AxisymmetricGrid(r=np.linspace(0, CYLINDER, 10), z=np.linspace(0, 0.05, 8)), along)):
         moving = Frame(**{**frame.__dict__, "velocity": np.tile(velocity, (n, 1))})
-        ds = coarse_grain(moving, grid, Gaussian(0.005))
+        ds = coarse_grain(moving, grid, Gaussian(0.005), kinetic=kinetic)
         scale = float(ds.momentum_flux.max())
         assert float(np.abs(ds.kinetic_stress).max()) < 1e-12 * scale
         assert float(np.abs(ds.partial_kinetic_stress).max()) < 1e-12 * scale
         filled = (ds.solid_fraction > 0.01).values
-        assert np.abs(ds.velocity.values[filled] - velocity).max() < 1e-12
+        axial = slice(None) if isinstance(grid, CartesianGrid) else 2  # rings average the sideways parts
+        assert np.abs(ds.velocity.values[filled][..., axial] - np.array(velocity)[axial]).max() < 1e-12
+
+
+@pytest.mark.parametrize("grid", [AxisymmetricGrid(r=np.linspace(0, CYLINDER, 7), z=np.linspace(0, 0.05, 6)),
+                                  CartesianGrid(x=np.linspace(-0.04, 0.04, 7), y=np.linspace(-0.04, 0.04, 6),
+                                                z=np.linspace(0, 0.05, 5))], ids=["rz", "xyz"])
+def test_a_velocity_uniform_in_space_but_not_in_time(rng, grid):
+    """Every particle of a frame moves alike, and the common velocity changes from frame to frame:
+    the paper's kinetic stress (against each frame's own field) vanishes; the mean-field one (against
+    the mean field) is the velocity's variance, −ρ (⟨v v⟩ − ⟨v⟩⟨v⟩) (its z-z part on an (r, z) grid,
+    where the ring average mixes the horizontal parts)."""
+    frame = random_frame(rng)
+    n = len(frame.mass)
+    velocities = np.array([[0.2, -0.1, -1.0], [-0.3, 0.25, -0.4], [0.1, 0.3, -1.6], [0.0, -0.2, -0.7]])
+    paper, mean = Fields(grid, Gaussian(0.005)), Fields(grid, Gaussian(0.005), kinetic="mean-field")
+    for k, v in enumerate(velocities):
+        moving = Frame(**{**frame.__dict__, "time": float(k), "velocity": np.tile(v, (n, 1))})
+        paper.compute(moving, reset=False)
+        mean.compute(moving, reset=False)
+    scale = float(np.abs(paper.momentum_flux).max())
+    assert np.abs(paper.kinetic_stress).max() < 1e-12 * scale
+    assert np.abs(paper.partial_kinetic_stress).max() < 1e-12 * scale
+    covariance = np.cov(velocities.T, ddof=0)
+    expected = -paper.density[..., None, None] * covariance
+    parts = (slice(None), slice(None)) if isinstance(grid, CartesianGrid) else (2, 2)
+    got = mean.kinetic_stress[(...,) + parts]
+    assert np.abs(got - expected[(...,) + parts]).max() < 1e-10 * np.abs(expected).max()
+    assert np.abs(expected).max() > 0.01 * scale
+
+
+def test_instantaneous_kinetic_stress_on_rings_against_a_brute_force_average(rng):
+    """The (r, z) grid's instantaneous σ^k and s^j against a brute-force 3-D evaluation at 32,768
+    azimuths of each ring (v' against the velocity field at each 3-D point), the paper's kernel:
+    within 3e-3 of the largest component at the ring (the error of the ring's quadrature), exact on
+    the axis; Σ_j s^j = σ^k to rounding."""
+    frame = random_frame(rng, n=120)
+    kernel = PaperGaussian(0.003)
+    grid = AxisymmetricGrid(r=np.array([0.0, 0.0025, 0.009, 0.02, 0.035]), z=np.array([0.012, 0.03]))
+    channels, species = accumulate_frame(frame, grid, kernel)
+    phi = ref.kernel_function("gaussian", kernel.sigma, kernel.kappa)
+    for ir, r in enumerate(grid.r):
+        for iz, z in enumerate(grid.z):
+            expected = ref.ring_average_kinetic(r, z, frame, phi, n_theta=32768)
+            total = channels[ir, iz, 26:35].reshape(3, 3)
+            partial = species[ir, iz, :, 14:23].reshape(-1, 3, 3)
+            scale = np.abs(expected["kinetic_stress"]).max()
+            tolerance = 1e-12 if r == 0 else 3e-3
+            assert np.abs(total - expected["kinetic_stress"]).max() < tolerance * scale, (r, z)
+            assert np.abs(partial - expected["partial_kinetic_stress"]).max() < tolerance * scale, (r, z)
+            assert np.abs(partial.sum(0) - total).max() < 1e-13 * scale
 
 
 # --- against brute force -------------------------------------------------------------------------------
@@ -243,7 +313,7 @@ def test_cartesian_fields_equal_brute_force(rng, name):
     # Simpson's rule errs by ≲ (the Gaussian's jump at its cutoff, 3e-4 A) × Δs across the jump
     expected = ref.fields_at(points, frame, ref.kernel_function(name, kernel.width, kernel.cutoff), samples=20001,
                              support=kernel.support)
-    got = channels.reshape(-1, 26)
+    got = channels.reshape(-1, N_CHANNELS)
     tol = 1e-7 if name == "gaussian" else 2e-6  # the reference's quadrature; Lucy's Gauss–Legendre
     assert _relative(got[:, 0], expected["density"]) < 1e-12
     assert _relative(got[:, 2:5], expected["momentum"]) < 1e-12
@@ -278,22 +348,39 @@ def test_axisymmetric_fields_equal_ring_averages(rng, name, cutoff):
 
 # --- averaging ---------------------------------------------------------------------------------------
 
-def test_time_average_forms_kinetic_stress_from_averaged_fields(rng):
+@pytest.mark.parametrize("kinetic", ["instantaneous", "mean-field"])
+def test_time_average_of_the_fields(kinetic):
+    """Linear fields: the mean of the frames' own. Kinetic stresses: the mean of each frame's own
+    (instantaneous), or formed from the averaged ρ, P, K (mean-field). Block values and standard
+    errors from consecutive blocks."""
     frames = [random_frame(np.random.default_rng(seed)) for seed in (1, 2, 3, 4)]
     grid = AxisymmetricGrid(r=np.linspace(0, CYLINDER, 8), z=np.linspace(0, 0.05, 7))
     kernel = Gaussian(0.006)
-    fields = Fields(grid, kernel)
+    fields = Fields(grid, kernel, kinetic=kinetic)
     for f in frames:
         assert fields.compute(f, reset=False) is fields
     ds = fields.dataset(blocks=2)
-    primaries = [accumulate_frame(f, grid, kernel) for f in frames]
-    mean = derive(sum(p[0] for p in primaries) / 4, sum(p[1] for p in primaries) / 4, RADII)
+    single = [coarse_grain(f, grid, kernel, kinetic=kinetic) for f in frames]
+    np.testing.assert_allclose(ds.density.values, np.mean([x.density.values for x in single], 0), rtol=1e-12)
+    own = np.mean([x.kinetic_stress.values for x in single], 0)
+    primaries = [accumulate_frame(f, grid, kernel, kinetic=kinetic) for f in frames]
+    mean = derive(sum(p[0] for p in primaries) / 4, sum(p[1] for p in primaries) / 4, RADII, kinetic)
     np.testing.assert_allclose(ds.kinetic_stress.values, mean["kinetic_stress"], rtol=1e-12, atol=1e-12)
-    blocks = [derive((primaries[0][0] + primaries[1][0]) / 2, (primaries[0][1] + primaries[1][1]) / 2, RADII),
-              derive((primaries[2][0] + primaries[3][0]) / 2, (primaries[2][1] + primaries[3][1]) / 2, RADII)]
+    scale = np.abs(own).max()
+    if kinetic == "instantaneous":
+        assert np.abs(ds.kinetic_stress.values - own).max() < 1e-12 * scale
+    else:  # it also holds the frames' velocity differences: not the mean of their own
+        assert np.abs(ds.kinetic_stress.values - own).max() > 1e-3 * scale
+    blocks = [derive((primaries[0][0] + primaries[1][0]) / 2, (primaries[0][1] + primaries[1][1]) / 2, RADII, kinetic),
+              derive((primaries[2][0] + primaries[3][0]) / 2, (primaries[2][1] + primaries[3][1]) / 2, RADII, kinetic)]
     spread = np.abs(blocks[0]["density"] - blocks[1]["density"]) / 2  # std (ddof 1) of two / √2
     np.testing.assert_allclose(ds.density_uncertainty.values, spread, rtol=1e-10, atol=1e-12)
-    assert ds.attrs["snapshots"] == 4 and ds.attrs["blocks"] == 2
+    np.testing.assert_allclose(ds.kinetic_pressure_block.values, [b["kinetic_pressure"] for b in blocks], rtol=1e-12,
+                               atol=1e-12 * np.abs(blocks[0]["kinetic_pressure"]).max())
+    np.testing.assert_allclose(ds.velocity_z_block.values, [b["velocity"][..., 2] for b in blocks], rtol=1e-12, atol=1e-14)
+    assert ds.kinetic_pressure_block.dims == ("block", "r", "z") and ds.partial_kinetic_pressure_block.dims[:2] == (
+        "block", "species")
+    assert ds.attrs["snapshots"] == 4 and ds.attrs["blocks"] == 2 and ds.attrs["kinetic_stress"] == kinetic
     huge = CartesianGrid(x=np.arange(400.0), y=np.arange(400.0), z=np.arange(400.0))
     with pytest.raises(ValueError, match="xyz:400x400x400 .* GiB"):
         Fields(huge, kernel)
@@ -346,7 +433,7 @@ def test_fields_sum_neighbouring_frames_past_the_memory_limit(rng):
     frames = [random_frame(np.random.default_rng(seed)) for seed in range(11, 16)]
     grid = AxisymmetricGrid(r=np.linspace(0, CYLINDER, 5), z=np.linspace(0, 0.05, 4))
     kernel = Gaussian(0.006)
-    unlimited, limited = Fields(grid, kernel), Fields(grid, kernel, memory_limit=3 * 8 * 20 * (26 + 7 * 14))
+    unlimited, limited = Fields(grid, kernel), Fields(grid, kernel, memory_limit=3 * 8 * 20 * (N_CHANNELS + 7 * N_SPECIES_CHANNELS))
     for f in frames:
         unlimited.compute(f, reset=False)
         limited.compute(f, reset=False)

@@ -77,3 +77,32 @@ def ring_average(r, z, frame, phi, support, n_theta=2048, samples=801):
         else:
             out[name] = np.einsum("tac,tcd,tbd->tab", basis, v, basis).mean(0)
     return out
+
+
+def ring_average_kinetic(r, z, frame, phi, n_theta=2048, empty=1e-6, chunk=1024):
+    """Azimuthal average at (r, z) of the snapshot's own kinetic stress σ^k = −Σ m v'⊗v' φ and of
+    each species' s^j, with v' = v − V(x) against the velocity V = P/ρ at each 3-D point x of the
+    ring (0 where the solid fraction is below ``empty``), in (e_r, e_θ, e_z): the mean over
+    ``n_theta`` equally spaced points."""
+    volume = 4 / 3 * np.pi * frame.radius**3
+    n_species = len(frame.species_radius)
+    total, partial = np.zeros((3, 3)), np.zeros((n_species, 3, 3))
+    for first in range(0, n_theta, chunk):
+        theta = 2 * np.pi * np.arange(first, min(first + chunk, n_theta)) / n_theta
+        points = np.c_[r * np.cos(theta), r * np.sin(theta), np.full(theta.size, z)]
+        weight = np.stack([phi(np.linalg.norm(points - x, axis=1)) for x in frame.position])  # (N, T)
+        rho = frame.mass @ weight
+        momentum = np.einsum("n,nt,na->ta", frame.mass, weight, frame.velocity)
+        filled = volume @ weight > empty
+        velocity = np.where(filled[:, None], momentum / np.where(filled, rho, 1.0)[:, None], 0.0)
+        basis = np.zeros((theta.size, 3, 3))  # rows: e_r, e_θ, e_z in Cartesian components
+        basis[:, 0, :2] = np.c_[np.cos(theta), np.sin(theta)]
+        basis[:, 1, :2] = np.c_[-np.sin(theta), np.cos(theta)]
+        basis[:, 2, 2] = 1
+        fluctuation = np.einsum("tab,ntb->nta", basis, frame.velocity[:, None, :] - velocity[None])  # (N, T, 3)
+        per_particle = -(frame.mass[:, None] * weight)[..., None, None] * (
+            fluctuation[..., :, None] * fluctuation[..., None, :])  # (N, T, 3, 3)
+        for j in range(n_species):
+            partial[j] += per_particle[frame.species == j].sum((0, 1))
+        total += per_particle.sum((0, 1))
+    return {"kinetic_stress": total / n_theta, "partial_kinetic_stress": partial / n_theta}

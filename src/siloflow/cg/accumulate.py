@@ -9,6 +9,12 @@ Channels of ``out[point, channel]`` (``CHANNELS``) and of ``out_species[point·S
 (``SPECIES_CHANNELS``), points numbered with z slowest; vectors and tensors are in the grid's basis — (x, y, z) for a Cartesian
 grid, (r, θ, z) of the evaluation point for an axisymmetric one; tensors row-major, first index the
 force (or velocity) component, second the branch (or velocity) component.
+
+The ``kinetic_stress`` channels (and ``partial_kinetic_stress`` per species) hold the snapshot's
+own kinetic stresses, which are not linear in the particles: σ^k = −(K − P⊗P/ρ) with this
+snapshot's ρ, P, K. On a Cartesian grid they follow from the other channels point by point
+(:func:`instantaneous_kinetic`); on an (r, z) grid :func:`accumulate_kinetic_axisymmetric` forms
+them at points spread around each ring and averages them over the ring.
 """
 
 from __future__ import annotations
@@ -21,11 +27,14 @@ import numpy as np
 from .kernels import NODE_COUNTS, kernel_value, quadrature_rule, ring_moments, segment_integral
 
 CHANNELS = {"density": 0, "solid_fraction": 1, "momentum": slice(2, 5), "momentum_flux": slice(5, 14),
-            "contact_stress": slice(14, 23), "wall_force_density": slice(23, 26)}
-N_CHANNELS = 26
-SPECIES_CHANNELS = {"density": 0, "solid_fraction": 1, "momentum": slice(2, 5), "momentum_flux": slice(5, 14)}
-N_SPECIES_CHANNELS = 14
-_MOMENTUM, _FLUX, _STRESS, _WALL = 2, 5, 14, 23
+            "contact_stress": slice(14, 23), "wall_force_density": slice(23, 26), "kinetic_stress": slice(26, 35)}
+N_CHANNELS = 35
+SPECIES_CHANNELS = {"density": 0, "solid_fraction": 1, "momentum": slice(2, 5), "momentum_flux": slice(5, 14),
+                    "partial_kinetic_stress": slice(14, 23)}
+N_SPECIES_CHANNELS = 23
+_MOMENTUM, _FLUX, _STRESS, _WALL, _KINETIC = 2, 5, 14, 23, 26
+_PARTIAL_KINETIC = 14
+EMPTY_SOLID_FRACTION = 1e-6  # below this solid fraction the velocity field is set to 0
 
 
 @nb.njit(cache=True, inline="always")
@@ -392,3 +401,180 @@ def accumulate_cartesian(kind, w, h, amplitude, x_grid, y_grid, z_grid, table_x,
                     if phi != 0.0:
                         for a in range(3):
                             out[(iz * n_y + iy) * n_x + ix, _WALL + a] += point_force[p, a] * phi
+
+
+MIN_RING_POINTS = 128  # points on every ring, whatever its radius (small rings need them, see below)
+
+
+def ring_points(r_grid: np.ndarray, sigma: float, arc_spacing: float) -> np.ndarray:
+    """Q(r) points per ring for the azimuthal average of the kinetic stresses: at most
+    ``arc_spacing``·σ of arc apart and at least :data:`MIN_RING_POINTS`. Against a brute-force
+    average over 32,768 azimuths of random polydisperse frames (the paper's kernel, σ/2 of arc),
+    the error was at most 1.6e-3 of the largest component at a ring and 2e-4 in the median; with
+    64 points at least it was 6e-3, with 16 1.3e-2 (the kernel's jump at its cutoff, which the
+    shares of :func:`accumulate_kinetic_axisymmetric` smooth, limits small rings)."""
+    return np.maximum(MIN_RING_POINTS, np.ceil(2.0 * math.pi * r_grid / (arc_spacing * sigma))).astype(np.int64)
+
+
+_POINT_COLUMNS = 11  # Σ V φ, then ρ, P (x, y, z), K (xx, yy, zz, xy, xz, yz) at one point of a ring
+_SPECIES_COLUMNS = 10  # ρ_j, P_j, K_j
+
+
+@nb.njit(cache=True, inline="always")
+def _add_point(buffer, row, base, m, vx, vy, vz, phi):
+    """ρ, P and the six components of K of one particle at ``buffer[row, base:base + 10]``."""
+    buffer[row, base + 0] += m * phi
+    buffer[row, base + 1] += m * vx * phi
+    buffer[row, base + 2] += m * vy * phi
+    buffer[row, base + 3] += m * vz * phi
+    buffer[row, base + 4] += m * vx * vx * phi
+    buffer[row, base + 5] += m * vy * vy * phi
+    buffer[row, base + 6] += m * vz * vz * phi
+    buffer[row, base + 7] += m * vx * vy * phi
+    buffer[row, base + 8] += m * vx * vz * phi
+    buffer[row, base + 9] += m * vy * vz * phi
+
+
+@nb.njit(cache=True, inline="always")
+def _fluctuation_stress(buffer, row, base, vx, vy, vz, out, index, offset, c, s, weight):
+    """Add weight × s in the cylindrical basis (e_r = (c, s, 0), e_θ = (−s, c, 0)) to
+    ``out[index, offset:offset + 9]``, with s = −(K − P⊗V − V⊗P + ρ V⊗V) from the ρ, P, K
+    at ``buffer[row, base:]`` and the velocity V: the kinetic stress of those particles about V."""
+    rho = buffer[row, base]
+    px, py, pz = buffer[row, base + 1], buffer[row, base + 2], buffer[row, base + 3]
+    xx = -(buffer[row, base + 4] - 2.0 * px * vx + rho * vx * vx)
+    yy = -(buffer[row, base + 5] - 2.0 * py * vy + rho * vy * vy)
+    zz = -(buffer[row, base + 6] - 2.0 * pz * vz + rho * vz * vz)
+    xy = -(buffer[row, base + 7] - px * vy - vx * py + rho * vx * vy)
+    xz = -(buffer[row, base + 8] - px * vz - vx * pz + rho * vx * vz)
+    yz = -(buffer[row, base + 9] - py * vz - vy * pz + rho * vy * vz)
+    rr = c * c * xx + 2.0 * c * s * xy + s * s * yy
+    tt = s * s * xx - 2.0 * c * s * xy + c * c * yy
+    rt = c * s * (yy - xx) + (c * c - s * s) * xy
+    rz = c * xz + s * yz
+    tz = -s * xz + c * yz
+    out[index, offset + 0] += weight * rr
+    out[index, offset + 1] += weight * rt
+    out[index, offset + 2] += weight * rz
+    out[index, offset + 3] += weight * rt
+    out[index, offset + 4] += weight * tt
+    out[index, offset + 5] += weight * tz
+    out[index, offset + 6] += weight * rz
+    out[index, offset + 7] += weight * tz
+    out[index, offset + 8] += weight * zz
+
+
+@nb.njit(cache=True, parallel=True)
+def accumulate_kinetic_axisymmetric(kind, w, h, amplitude, r_grid, z_grid, row_order, points_per_ring,
+                                    position, velocity, mass, volume, species, order, z_sorted, out, out_species):
+    """Add one snapshot's kinetic stresses, azimuthally averaged, to the ``kinetic_stress``
+    channels of ``out`` and the ``partial_kinetic_stress`` channels of ``out_species`` (layouts as
+    in :func:`accumulate_axisymmetric`).
+
+    At Q = ``points_per_ring[ir]`` points θ_q = 2π q/Q of the ring (r, z) the snapshot's ρ, Σ V φ,
+    P and K, and the ρ_j, P_j, K_j of each species, are summed over the particles within the
+    support; there V = P/ρ (0 where the solid fraction is below 1e-6), σ^k = −(K − P⊗V) and
+    s^j = −(K_j − P_j⊗V − V⊗P_j + ρ_j V⊗V) (paper eqs. 7–8), so Σ_j s^j = σ^k at every point.
+    Their mean over the Q points, in the cylindrical basis of each point, is the ring's value:
+    the trapezoidal rule, which converges fast for a smooth periodic integrand."""
+    h2 = h * h
+    n_r = r_grid.shape[0]
+    n_species = out_species.shape[0] // (n_r * z_grid.shape[0])
+    q_max = 0
+    for ir in range(n_r):
+        q_max = max(q_max, points_per_ring[ir])
+    columns = _POINT_COLUMNS + _SPECIES_COLUMNS * n_species
+    for j in nb.prange(row_order.shape[0]):
+        iz = row_order[j]
+        z = z_grid[iz]
+        first, last = _window(z_sorted, z - h, z + h)
+        count = last - first
+        rho_of = np.empty(count)
+        for k in range(count):
+            i = order[first + k]
+            rho_of[k] = math.sqrt(position[i, 0] ** 2 + position[i, 1] ** 2)
+        by_rho = np.argsort(rho_of)
+        rho_sorted = rho_of[by_rho]
+        buffer = np.empty((q_max, columns))
+        for ir in range(n_r):
+            r = r_grid[ir]
+            n_points = points_per_ring[ir]
+            buffer[:n_points, :] = 0.0
+            lo, hi = _window(rho_sorted, r - h, r + h)
+            for k in range(lo, hi):
+                i = order[first + by_rho[k]]
+                rho = rho_sorted[k]
+                dz = z - position[i, 2]
+                near2 = (r - rho) ** 2 + dz * dz
+                if near2 >= h2:
+                    continue
+                alpha = math.atan2(position[i, 1], position[i, 0])
+                product = r * rho
+                # the arc of the ring inside the support, |θ − α| < half:
+                # cos(θ − α) > (r² + ρ² + dz² − h²)/(2rρ)
+                step = 2.0 * math.pi / n_points
+                q_lo, q_hi = 0, n_points - 1
+                half = math.pi
+                if product > 0.0:
+                    threshold = 1.0 + (near2 - h2) / (2.0 * product)
+                    if threshold > -1.0:
+                        half = math.acos(min(threshold, 1.0))
+                        q_lo = int(math.floor((alpha - half) / step))
+                        q_hi = int(math.ceil((alpha + half) / step))
+                        if q_hi - q_lo + 1 > n_points:
+                            q_lo, q_hi = 0, n_points - 1
+                            half = math.pi
+                m = mass[i]
+                vx, vy, vz = velocity[i, 0], velocity[i, 1], velocity[i, 2]
+                s = species[i]
+                for q in range(q_lo, q_hi + 1):
+                    row = q % n_points
+                    theta = step * q
+                    d2 = near2 + 2.0 * product * (1.0 - math.cos(theta - alpha))
+                    # the share of the point's cell [θ − step/2, θ + step/2] inside the arc: the
+                    # kernel's jump at the edge of its support then costs O(step²), not O(step)
+                    share = 1.0
+                    if half < math.pi:
+                        share = max(0.0, min(theta + 0.5 * step, alpha + half)
+                                    - max(theta - 0.5 * step, alpha - half)) / step
+                    phi = share * kernel_value(kind, w, math.inf, amplitude, d2) if kind == 0 else \
+                        kernel_value(kind, w, h, amplitude, d2)
+                    if phi == 0.0:
+                        continue
+                    buffer[row, 0] += volume[i] * phi
+                    _add_point(buffer, row, 1, m, vx, vy, vz, phi)
+                    if 0 <= s < n_species:
+                        _add_point(buffer, row, _POINT_COLUMNS + _SPECIES_COLUMNS * s, m, vx, vy, vz, phi)
+            point = iz * n_r + ir
+            weight = 1.0 / n_points
+            for row in range(n_points):
+                theta = 2.0 * math.pi * row / n_points
+                c, sn = math.cos(theta), math.sin(theta)
+                rho = buffer[row, 1]
+                vx = vy = vz = 0.0
+                if buffer[row, 0] > EMPTY_SOLID_FRACTION:
+                    vx, vy, vz = buffer[row, 2] / rho, buffer[row, 3] / rho, buffer[row, 4] / rho
+                _fluctuation_stress(buffer, row, 1, vx, vy, vz, out, point, _KINETIC, c, sn, weight)
+                for sp in range(n_species):
+                    _fluctuation_stress(buffer, row, _POINT_COLUMNS + _SPECIES_COLUMNS * sp, vx, vy, vz,
+                                        out_species, point * n_species + sp, _PARTIAL_KINETIC, c, sn, weight)
+
+
+def instantaneous_kinetic(out: np.ndarray, out_species: np.ndarray) -> None:
+    """Fill the kinetic-stress channels of one snapshot on a Cartesian grid from its own ρ, P, K at
+    each point (``out[point, :]``, ``out_species[point, species, :]``): σ^k = −(K − P⊗V) and
+    s^j = −(K_j − P_j⊗V − V⊗P_j + ρ_j V⊗V), V = P/ρ (0 where the solid fraction is below 1e-6)."""
+    density = out[:, CHANNELS["density"]]
+    momentum = out[:, CHANNELS["momentum"]]
+    filled = out[:, CHANNELS["solid_fraction"]] > EMPTY_SOLID_FRACTION
+    velocity = np.where(filled[:, None], momentum / np.where(filled, density, 1.0)[:, None], 0.0)
+    outer = (momentum[:, :, None] * velocity[:, None, :]).reshape(-1, 9)
+    out[:, CHANNELS["kinetic_stress"]] = -(out[:, CHANNELS["momentum_flux"]] - outer)
+    if out_species.shape[1]:
+        rho_j = out_species[..., SPECIES_CHANNELS["density"]]
+        p_j = out_species[..., SPECIES_CHANNELS["momentum"]]
+        v = velocity[:, None, :]
+        cross = (p_j[..., :, None] * v[..., None, :] + v[..., :, None] * p_j[..., None, :]
+                 - rho_j[..., None, None] * v[..., :, None] * v[..., None, :])
+        out_species[..., SPECIES_CHANNELS["partial_kinetic_stress"]] = -(
+            out_species[..., SPECIES_CHANNELS["momentum_flux"]] - cross.reshape(cross.shape[:-2] + (9,)))

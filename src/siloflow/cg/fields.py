@@ -1,4 +1,4 @@
-"""Continuum fields from particle snapshots (SPEC §7; paper §2.1, eqs. 3–8).
+"""Continuum fields from particle snapshots (docs/coarse-graining.md; paper §2.1, eqs. 3–8).
 
 Per snapshot the *primary* fields are accumulated — they are linear in the particles:
 
@@ -8,12 +8,23 @@ Per snapshot the *primary* fields are accumulated — they are linear in the par
     σ^c = −Σ_pairs f_ij ⊗ r_ij ψ_ij − Σ_walls f_iw ⊗ (x_i − c_iw) ψ_iw     contact stress (Pa)
     t = Σ_walls f_iw φ(r − c_iw)           force density of the walls on the particles (N/m³)
 
-and the same ρ_j, φ_j, P_j, K_j per species. They are averaged over the snapshots (and, on an
-(r, z) grid, exactly over the azimuth), and then the derived fields are formed (SPEC §7):
+and the same ρ_j, φ_j, P_j, K_j per species; they are averaged over the snapshots (and, on an
+(r, z) grid, exactly over the azimuth). The velocity is V = P/ρ of the averages (0 where
+φ_s < 1e-6).
 
-    V = P/ρ (0 where φ_s < 1e-6),  σ^k = −(K − P ⊗ V),  s^j = −(K_j − P_j⊗V − V⊗P_j + ρ_j V⊗V)
+The kinetic stresses are not linear in the particles. Two definitions are offered:
 
-so Σ_j s^j = σ^k exactly, with v' relative to the global V (paper eq. 8). Stresses are tension-
+* ``instantaneous`` (the default, the paper's eq. 7): the fluctuation is taken against the
+  velocity field of the same snapshot, v'_i = v_i(t) − V(r, t), so per snapshot
+  σ^k = −(K − P⊗V) and s^j = −(K_j − P_j⊗V − V⊗P_j + ρ_j V⊗V) with that snapshot's fields, and
+  these are averaged over the snapshots. On an (r, z) grid V(r, θ, z, t) depends on θ, so they are
+  formed at points around each ring and averaged over them
+  (:func:`~siloflow.cg.accumulate.accumulate_kinetic_axisymmetric`).
+* ``mean-field``: σ^k = −(⟨K⟩ − ⟨P⟩⊗⟨V⟩) from the time averages, the fluctuation about the mean
+  velocity field. It exceeds the instantaneous one by the snapshot-to-snapshot variance of the
+  coarse-grained velocity, ⟨ρ⟩(⟨V V⟩ − ⟨V⟩⟨V⟩) to first order.
+
+Either way Σ_j s^j = σ^k exactly, with v' relative to the global V (paper eq. 8). Stresses are tension-
 positive; pressures p = −tr σ/3 are positive under compression. Tensors: first index = force (or
 velocity) component, second = branch (or velocity) component. Uncertainties are standard errors
 from block averages: the snapshots are split into B consecutive blocks, the derived fields are
@@ -30,13 +41,16 @@ import numba
 import numpy as np
 import xarray as xr
 
-from .accumulate import (CHANNELS, N_CHANNELS, N_SPECIES_CHANNELS, SPECIES_CHANNELS, accumulate_axisymmetric,
-                         accumulate_cartesian)
+from .accumulate import (CHANNELS, EMPTY_SOLID_FRACTION, N_CHANNELS, N_SPECIES_CHANNELS, SPECIES_CHANNELS,
+                         accumulate_axisymmetric, accumulate_cartesian, accumulate_kinetic_axisymmetric,
+                         instantaneous_kinetic, ring_points)
 from .grids import AxisymmetricGrid, CartesianGrid
 from .kernels import Kernel
 
 MEMORY_LIMIT = 8 * 2**30  # bytes of per-frame fields a Fields object holds before it sums pairs of frames
-EMPTY_SOLID_FRACTION = 1e-6  # below this the velocity is set to 0 (SPEC §7: "0 where ρ ≈ 0")
+INSTANTANEOUS, MEAN_FIELD = "instantaneous", "mean-field"  # the definitions of the kinetic stresses
+KINETIC_DEFINITIONS = (INSTANTANEOUS, MEAN_FIELD)
+ARC_SPACING = 0.5  # points of a ring for the instantaneous kinetic stresses: at most σ/2 of arc apart
 SIGN_CONVENTION = ("stress is tension-positive (sigma = -sum f (x) branch psi for contacts); pressure p = -tr(sigma)/3 "
                    "is positive under compression; tensor index 1 = force/velocity component, index 2 = branch/velocity "
                    "component")
@@ -139,9 +153,11 @@ def frame_from_snapshot(snapshot, species_mass: np.ndarray, species_radius: np.n
                  wall_point=walls.point if walls is not None else np.zeros((0, 3)))
 
 
-def accumulate_frame(frame: Frame, grid, kernel: Kernel, species_resolved: bool = True) -> tuple[np.ndarray, np.ndarray]:
-    """The primary fields of one frame: (channels [*grid.shape, 26], species [*grid.shape, S, 14])
-    with the layout of :data:`siloflow.cg.accumulate.CHANNELS`."""
+def accumulate_frame(frame: Frame, grid, kernel: Kernel, species_resolved: bool = True,
+                     kinetic: str = INSTANTANEOUS) -> tuple[np.ndarray, np.ndarray]:
+    """The primary fields of one frame: (channels [*grid.shape, 35], species [*grid.shape, S, 23])
+    with the layout of :data:`siloflow.cg.accumulate.CHANNELS`; the frame's own kinetic stresses
+    are in their channels with ``kinetic="instantaneous"`` (zero otherwise)."""
     kind, w, h, amplitude = kernel.params()
     n_species = frame.species_radius.size if species_resolved else 0
     internal = tuple(reversed(grid.shape))  # z first: one row per thread
@@ -169,8 +185,14 @@ def accumulate_frame(frame: Frame, grid, kernel: Kernel, species_resolved: bool 
         row_order = np.argsort(np.arange(grid.z.size) % threads, kind="stable")  # thread t: rows t, t + T, …
         accumulate_axisymmetric(kind, w, h, amplitude, grid.r, grid.z, row_order, table_x, table_w, series,
                                 terms, coefficients, series_scale, *common)
+        if kinetic == INSTANTANEOUS:
+            accumulate_kinetic_axisymmetric(kind, w, h, amplitude, grid.r, grid.z, row_order,
+                                            ring_points(grid.r, kernel.sigma, ARC_SPACING), *common[:7], *common[-2:])
     elif isinstance(grid, CartesianGrid):
         accumulate_cartesian(kind, w, h, amplitude, grid.x, grid.y, grid.z, table_x, table_w, *common)
+        if kinetic == INSTANTANEOUS:
+            points = math.prod(internal)
+            instantaneous_kinetic(out.reshape(points, N_CHANNELS), out_species.reshape(points, n_species, N_SPECIES_CHANNELS))
     else:
         raise TypeError(f"not a grid: {grid!r}")
     axes = tuple(range(len(internal) - 1, -1, -1))
@@ -190,16 +212,20 @@ def _pressure(stress):
     return -np.trace(stress, axis1=-2, axis2=-1) / 3.0
 
 
-def derive(channels: np.ndarray, species: np.ndarray, species_radius: np.ndarray) -> dict[str, np.ndarray]:
+def derive(channels: np.ndarray, species: np.ndarray, species_radius: np.ndarray,
+           kinetic: str = INSTANTANEOUS) -> dict[str, np.ndarray]:
     """Derived fields from (averaged) primary fields; arrays on the grid shape (+ species first
-    for per-species fields, + (3,) or (3, 3) for vectors and tensors)."""
+    for per-species fields, + (3,) or (3, 3) for vectors and tensors). The kinetic stresses are
+    the averaged per-frame ones of their channels (``instantaneous``) or formed from the averaged
+    ρ, P, K (``mean-field``)."""
     density = channels[..., CHANNELS["density"]]
     solid = channels[..., CHANNELS["solid_fraction"]]
     momentum = channels[..., CHANNELS["momentum"]]
     flux = _tensor(channels[..., CHANNELS["momentum_flux"]])
     filled = solid > EMPTY_SOLID_FRACTION
     velocity = np.where(filled[..., None], momentum / np.where(filled, density, 1.0)[..., None], 0.0)
-    kinetic = -(flux - _outer(momentum, velocity))
+    instantaneous = kinetic == INSTANTANEOUS
+    kinetic = _tensor(channels[..., CHANNELS["kinetic_stress"]]) if instantaneous else -(flux - _outer(momentum, velocity))
     contact = _tensor(channels[..., CHANNELS["contact_stress"]])
     fields = {
         "density": density, "solid_fraction": solid, "momentum": momentum, "velocity": velocity,
@@ -216,8 +242,11 @@ def derive(channels: np.ndarray, species: np.ndarray, species_radius: np.ndarray
     momentum_j = part[..., SPECIES_CHANNELS["momentum"]]
     flux_j = _tensor(part[..., SPECIES_CHANNELS["momentum_flux"]])
     filled_j = phi_j > EMPTY_SOLID_FRACTION
-    partial_kinetic = -(flux_j - _outer(momentum_j, velocity) - _outer(velocity, momentum_j)
-                        + rho_j[..., None, None] * _outer(velocity, velocity))
+    if instantaneous:
+        partial_kinetic = _tensor(part[..., SPECIES_CHANNELS["partial_kinetic_stress"]])
+    else:
+        partial_kinetic = -(flux_j - _outer(momentum_j, velocity) - _outer(velocity, momentum_j)
+                            + rho_j[..., None, None] * _outer(velocity, velocity))
     # cumulative over the species at least as large as species j (r ≥ r'; at r' = r_s: all of them)
     by_size = np.argsort(-np.asarray(species_radius), kind="stable")
     cumulative = np.empty_like(partial_kinetic)
@@ -257,6 +286,9 @@ DESCRIPTIONS = {
 
 
 _CONTACT_FIELDS = ("contact_stress", "contact_pressure", "stress", "pressure", "wall_force_density")
+_KINETIC_FIELDS = ("kinetic_stress", "kinetic_pressure", "partial_kinetic_stress", "partial_kinetic_pressure",
+                   "partial_kinetic_pressure_per_solid_fraction", "cumulative_kinetic_stress",
+                   "cumulative_kinetic_pressure")
 
 
 class Fields:
@@ -264,24 +296,29 @@ class Fields:
 
     Built with a grid (:class:`~siloflow.cg.AxisymmetricGrid` or
     :class:`~siloflow.cg.CartesianGrid`) and a kernel (:class:`~siloflow.cg.Gaussian`,
-    :class:`~siloflow.cg.Lucy`). ``compute(frame)`` returns the object itself; with
-    ``reset=False`` the frame is added to those already computed. Every field of :data:`UNITS` is a
-    read-only property, the average over the frames (primary fields averaged, then V and the
-    kinetic stresses formed from the averages), and reading one before any compute is refused.
-    :meth:`dataset` gives them all as an xarray Dataset, with uncertainties from a block count
-    chosen there.
+    :class:`~siloflow.cg.PaperGaussian`, :class:`~siloflow.cg.Lucy`). ``kinetic`` names the
+    definition of the kinetic stresses: ``"instantaneous"`` (the paper's, the default: formed per
+    frame, then averaged) or ``"mean-field"`` (formed from the averaged ρ, P, K).
+    ``compute(frame)`` returns the object itself; with ``reset=False`` the frame is added to those
+    already computed. Every field of :data:`UNITS` is a read-only property, the average over the
+    frames, and reading one before any compute is refused. :meth:`dataset` gives them all as an
+    xarray Dataset, with uncertainties from a block count chosen there.
 
     Each frame's primary fields are kept (frame k goes to block ⌊k·B/n⌋ when the blocks are read);
     when holding them would pass ``memory_limit`` bytes, neighbouring frames are summed in pairs,
     and blocks are then made of those pairs.
     """
 
-    def __init__(self, grid, kernel: Kernel, species_resolved: bool = True, memory_limit: int = MEMORY_LIMIT):
+    def __init__(self, grid, kernel: Kernel, species_resolved: bool = True, memory_limit: int = MEMORY_LIMIT,
+                 kinetic: str = INSTANTANEOUS):
         if not isinstance(grid, (AxisymmetricGrid, CartesianGrid)):
             raise TypeError(f"not a grid: {grid!r}")
         if not isinstance(kernel, Kernel):
-            raise TypeError(f"not a kernel: {kernel!r} (use Gaussian(w) or Lucy(w))")
+            raise TypeError(f"not a kernel: {kernel!r} (use Gaussian(w), PaperGaussian(w) or Lucy(w))")
+        if kinetic not in KINETIC_DEFINITIONS:
+            raise ValueError(f"kinetic stress definition {kinetic!r} is not one of {', '.join(KINETIC_DEFINITIONS)}")
         self.grid, self.kernel, self.species_resolved = grid, kernel, bool(species_resolved)
+        self.kinetic = kinetic
         self.memory_limit = memory_limit
         self._refuse_too_large(0)
         self._reset()
@@ -315,7 +352,7 @@ class Fields:
                              f"the frames before it {list(self._species_radius)}")
         n_species = len(frame.species_radius) if self.species_resolved else 0
         self._refuse_too_large(n_species)
-        self._parts.append(accumulate_frame(frame, self.grid, self.kernel, self.species_resolved))
+        self._parts.append(accumulate_frame(frame, self.grid, self.kernel, self.species_resolved, self.kinetic))
         self._counts.append(1)
         if len(self._parts) > 1 and len(self._parts) * self._frame_bytes(n_species) > self.memory_limit:
             self._merge_pairs()
@@ -377,7 +414,7 @@ class Fields:
     def _fields(self) -> dict[str, np.ndarray]:
         if self._mean is None:
             (channels,), (species,), frames = self._blocks(1)
-            self._mean = derive(channels / frames[0], species / frames[0], self._species_radius)
+            self._mean = derive(channels / frames[0], species / frames[0], self._species_radius, self.kinetic)
         return self._mean
 
     def _field(self, name: str) -> np.ndarray:
@@ -389,6 +426,11 @@ class Fields:
             raise ValueError(f"{name} is a per-species field: make the Fields with species_resolved=True")
         return _read_only(fields[name])
 
+    def _description(self, name: str) -> str:
+        if self.kinetic == INSTANTANEOUS and name in _KINETIC_FIELDS:
+            return DESCRIPTIONS[name] + ", formed per snapshot with its own V, then averaged (paper eq. 7)"
+        return DESCRIPTIONS[name]
+
     def dataset(self, blocks: int = 5, attributes: dict | None = None) -> xr.Dataset:
         """The averaged fields as an xarray Dataset, with ``<name>_uncertainty``: the standard error
         over ``blocks`` consecutive blocks of frames (at most one block per frame held; none with
@@ -399,7 +441,7 @@ class Fields:
         sums, species, frames = self._blocks(blocks)
         mean = self._fields()
         n_blocks = len(frames)
-        per_block = [derive(sums[b] / frames[b], species[b] / frames[b], self._species_radius)
+        per_block = [derive(sums[b] / frames[b], species[b] / frames[b], self._species_radius, self.kinetic)
                      for b in range(n_blocks)] if n_blocks > 1 else []
         grid = self.grid
         dims = grid.dims
@@ -417,28 +459,39 @@ class Fields:
             lead = ("species",) if name.startswith(("partial_", "cumulative_")) else ()
             trail = {0: (), 1: ("i",), 2: ("i", "j")}[values.ndim - len(lead) - len(dims)]
             var_dims = lead + dims + trail
-            attrs = {"units": UNITS[name], "description": DESCRIPTIONS[name]}
+            attrs = {"units": UNITS[name], "description": self._description(name)}
             variables[name] = xr.Variable(var_dims, values, attrs)
             if per_block:
                 spread = np.std([b[name] for b in per_block], axis=0, ddof=1) / math.sqrt(n_blocks)
                 variables[f"{name}_uncertainty"] = xr.Variable(var_dims, spread, {
                     "units": UNITS[name], "description": f"standard error of {name} from {n_blocks} block averages"})
+                if not trail:  # scalars: the block values, for errors of anything formed from them
+                    variables[f"{name}_block"] = xr.Variable(("block",) + var_dims, np.stack([b[name] for b in per_block]),
+                                                             {"units": UNITS[name], "description": f"{name} per block"})
         for a, comp in enumerate(grid.components):
             variables[f"velocity_{comp}"] = xr.Variable(dims, mean["velocity"][..., a],
                                                         {"units": "m/s", "description": f"V_{comp}"})
+            if per_block:
+                variables[f"velocity_{comp}_block"] = xr.Variable(
+                    ("block",) + dims, np.stack([b["velocity"][..., a] for b in per_block]),
+                    {"units": "m/s", "description": f"V_{comp} per block"})
         ds = xr.Dataset(variables, coords=coords)
         for axis in dims:
             ds[axis].attrs["units"] = "m"
         ds.attrs.update({
             "title": "siloflow coarse-grained fields", "kernel": self.kernel.describe(),
             "kernel_name": self.kernel.name, "width": self.kernel.width, "cutoff": self.kernel.cutoff,
-            "grid": grid.describe(), "basis": "cylindrical (r, theta, z) at each point" if dims == ("r", "z") else "Cartesian",
+            "kernel_convention": self.kernel.convention, "kernel_sigma": self.kernel.sigma,
+            "kinetic_stress": self.kinetic, "grid": grid.describe(), "basis": "cylindrical (r, theta, z) at each point" if dims == ("r", "z") else "Cartesian",
             "sign_convention": SIGN_CONVENTION, "snapshots": len(self._times), "blocks": n_blocks,
             "block_frames": [int(f) for f in frames],
             "time_first": min(self._times), "time_last": max(self._times),
             "averaging": ("primary fields (rho, P, K, sigma^c, per-species rho_j, P_j, K_j) averaged over snapshots"
-                          + (" and exactly over the azimuth" if dims == ("r", "z") else "")
-                          + ", then V, kinetic and partial kinetic stresses formed from the averages"),
+                          + (" and exactly over the azimuth" if dims == ("r", "z") else "") + ", then V = P/rho; "
+                          + ("kinetic and partial kinetic stresses formed per snapshot against that snapshot's V"
+                             + (f" at {ARC_SPACING:g} sigma of arc around each ring" if dims == ("r", "z") else "")
+                             + ", then averaged" if self.kinetic == INSTANTANEOUS else
+                             "kinetic and partial kinetic stresses formed from the averaged rho, P, K")),
         })
         ds.attrs.update(attributes or {})
         return ds
@@ -461,6 +514,7 @@ for _name in UNITS:
     setattr(Fields, _name, _field_property(_name))
 
 
-def coarse_grain(frame: Frame, grid, kernel: Kernel, species_resolved: bool = True) -> xr.Dataset:
+def coarse_grain(frame: Frame, grid, kernel: Kernel, species_resolved: bool = True,
+                 kinetic: str = INSTANTANEOUS) -> xr.Dataset:
     """The fields of one frame as a Dataset (no time average, no uncertainties)."""
-    return Fields(grid, kernel, species_resolved).compute(frame).dataset(blocks=1)
+    return Fields(grid, kernel, species_resolved, kinetic=kinetic).compute(frame).dataset(blocks=1)

@@ -1,16 +1,18 @@
-"""Coarse-graining kernels φ(R) and their integrals (SPEC §7; paper §2.1, eqs. 3–8).
+"""Coarse-graining kernels φ(R) and their integrals (docs/coarse-graining.md; paper §2.1, eqs. 3–8).
 
-Two kernels, both normalised exactly over their (compact) support, ∫φ dV = 1:
+Three kernels, each normalised exactly over its (compact) support, ∫φ dV = 1:
 
-* ``gaussian`` — the truncated Gaussian φ(R) = A exp(−|R|²/(2w²)) for |R| < c·w, with w the per-axis
-  standard deviation (MercuryCG's convention) and
-  A = 1 / ((2π)^(3/2) w³ [erf(κ/√2) − √(2/π) κ e^(−κ²/2)]), κ = c (default 4, the paper's 4w);
-* ``lucy`` — Lucy's polynomial φ(R) = 105/(16π h³) (1 + 3u)(1 − u)³, u = |R|/h < 1. Its per-axis
+* :class:`Gaussian` — the truncated Gaussian φ(R) = A exp(−|R|²/(2w²)) for |R| < c·w, with w the
+  per-axis standard deviation (MercuryCG's convention, the library's default) and
+  A = 1 / ((2π)^(3/2) σ³ [erf(κ/√2) − √(2/π) κ e^(−κ²/2)]), σ = w, κ = c (default 4);
+* :class:`PaperGaussian` — the same function written as the paper writes it, φ(R) = A exp(−(|R|/2w)²)
+  cut at |R| = 4w: a Gaussian of standard deviation σ = √2 w cut at κ = 2√2 standard deviations.
+  Its w is the paper's: the paper's "w = r_b/2" is ``PaperGaussian(r_b / 2)`` = σ of 0.71 r_b;
+* :class:`Lucy` — Lucy's polynomial φ(R) = 105/(16π h³) (1 + 3u)(1 − u)³, u = |R|/h < 1. Its per-axis
   standard deviation is h/√12, so h = √12 w gives the same w as the Gaussian.
 
 The scalar functions below are Numba-compiled and take the kernel as four numbers
-(kind, w, h, A) and its tables; the :class:`Kernel` objects (:class:`Gaussian`, :class:`Lucy`)
-make them.
+(kind, σ, h, A) and its tables; the :class:`Kernel` objects make them.
 """
 
 from __future__ import annotations
@@ -24,19 +26,24 @@ import numpy as np
 
 GAUSSIAN = 0
 LUCY = 1
-KINDS = {"gaussian": GAUSSIAN, "lucy": LUCY}
+KINDS = {"gaussian": GAUSSIAN, "paper-gaussian": GAUSSIAN, "lucy": LUCY}
 LUCY_CUTOFF = math.sqrt(12.0)  # h / w for Lucy's kernel (same per-axis standard deviation w)
+PAPER_CUTOFF = 4.0  # the paper's kernel is cut at 4w
 SQRT_HALF_PI = math.sqrt(0.5 * math.pi)
+# what a kernel's width means: the per-axis standard deviation, or the paper's w (σ = √2 w)
+STANDARD_DEVIATION, PAPER = "standard-deviation", "paper"
 
 
 class Kernel:
-    """A normalised coarse-graining kernel: :class:`Gaussian` or :class:`Lucy`.
+    """A normalised coarse-graining kernel: :class:`Gaussian`, :class:`PaperGaussian` or :class:`Lucy`.
 
-    width    w (m), the per-axis standard deviation
+    width    w (m) in the kernel's ``convention``
     cutoff   c: the support radius is h = c·w
+    sigma    σ (m), the per-axis standard deviation of the untruncated function
     """
     name: str
     kind: int
+    convention: str = STANDARD_DEVIATION
     __slots__ = ("width", "cutoff", "__dict__")
 
     def __init__(self, width: float, cutoff: float):
@@ -55,10 +62,15 @@ class Kernel:
         return hash((type(self).__name__, self.width, self.cutoff))
 
     def __reduce__(self):  # pickled by its arguments (dask ships kernels to its workers)
-        return (type(self), (self.width,) if self.kind == LUCY else (self.width, self.cutoff))
+        return (type(self), (self.width, self.cutoff) if type(self) is Gaussian else (self.width,))
 
     def __repr__(self):
-        return f"{type(self).__name__}({self.width!r}" + (f", cutoff={self.cutoff!r})" if self.kind == GAUSSIAN else ")")
+        return f"{type(self).__name__}({self.width!r}" + (f", cutoff={self.cutoff!r})" if type(self) is Gaussian else ")")
+
+    @property
+    def sigma(self) -> float:
+        """σ (m): the per-axis standard deviation (of the untruncated Gaussian)."""
+        return self.width
 
     @property
     def support(self) -> float:
@@ -66,24 +78,29 @@ class Kernel:
         return self.cutoff * self.width
 
     @property
+    def kappa(self) -> float:
+        """κ = h/σ: the cutoff in standard deviations."""
+        return self.support / self.sigma
+
+    @property
     def amplitude(self) -> float:
         """A (1/m³): the value of φ at R = 0."""
-        w, h = self.width, self.support
+        h = self.support
         if self.kind == LUCY:
             return 105.0 / (16.0 * math.pi * h**3)
-        kappa = self.cutoff
+        kappa = self.kappa
         mass = math.erf(kappa / math.sqrt(2.0)) - math.sqrt(2.0 / math.pi) * kappa * math.exp(-0.5 * kappa**2)
-        return 1.0 / ((2.0 * math.pi) ** 1.5 * w**3 * mass)
+        return 1.0 / ((2.0 * math.pi) ** 1.5 * self.sigma**3 * mass)
 
     def params(self) -> tuple[int, float, float, float]:
-        """(kind, w, h, A) as the compiled functions take them."""
-        return self.kind, float(self.width), float(self.support), float(self.amplitude)
+        """(kind, σ, h, A) as the compiled functions take them."""
+        return self.kind, float(self.sigma), float(self.support), float(self.amplitude)
 
     @cached_property
     def _tables(self):  # in the instance's __dict__: made once per kernel
         nodes, weights = quadrature_table()
-        scale = 2.0 / math.pi * self.amplitude * math.exp(-0.5 * self.cutoff**2)
-        return nodes, weights, series_table(self.cutoff), series_terms(), series_coefficients(), scale
+        scale = 2.0 / math.pi * self.amplitude * math.exp(-0.5 * self.kappa**2)
+        return nodes, weights, series_table(self.kappa), series_terms(), series_coefficients(), scale
 
     def tables(self) -> tuple:
         """The quadrature rules and the cut-ring series (:func:`series_table`) as the compiled
@@ -103,7 +120,7 @@ class Kernel:
 
 class Gaussian(Kernel):
     """The truncated Gaussian φ(R) = A exp(−|R|²/2w²) for |R| < h = c·w (c = ``cutoff``, 1–10,
-    default 4: the paper's 4w), A normalising the truncated kernel exactly (SPEC §7)."""
+    default 4), A normalising the truncated kernel exactly; w is the standard deviation."""
     name = "gaussian"
     kind = GAUSSIAN
 
@@ -111,6 +128,25 @@ class Gaussian(Kernel):
         if not (isinstance(cutoff, numbers.Real) and math.isfinite(cutoff) and 1.0 <= cutoff <= 10.0):
             raise ValueError(f"cutoff must be between 1 and 10 kernel widths, got {cutoff!r}")
         super().__init__(width, cutoff)
+
+
+class PaperGaussian(Kernel):
+    """The paper's kernel φ(R) = A exp(−(|R|/2w)²) for |R| < 4w, A normalising the truncated kernel
+    exactly: a Gaussian of standard deviation σ = √2 w cut at 2√2 σ (paper §2.1)."""
+    name = "paper-gaussian"
+    kind = GAUSSIAN
+    convention = PAPER
+
+    def __init__(self, width: float):
+        super().__init__(width, PAPER_CUTOFF)
+
+    @property
+    def sigma(self) -> float:
+        return math.sqrt(2.0) * self.width
+
+    def describe(self) -> str:
+        return (f"truncated Gaussian exp(-(R/2w)^2) (the paper's convention), w = {self.width:.6g} m "
+                f"(σ = √2 w = {self.sigma:.6g} m), cutoff 4 w")
 
 
 class Lucy(Kernel):
@@ -124,13 +160,16 @@ class Lucy(Kernel):
 
 
 def make_kernel(name: str, width: float, cutoff: float | None = None) -> Kernel:
-    """The kernel called ``name`` (``gaussian`` or ``lucy``), as the command line names it."""
+    """The kernel called ``name`` (``gaussian``, ``paper-gaussian`` or ``lucy``), as the command
+    line names it."""
     if name not in KINDS:
         raise ValueError(f"unknown kernel {name!r}: choose one of {', '.join(KINDS)}")
-    if name == "lucy":
-        if cutoff is not None and not math.isclose(cutoff, LUCY_CUTOFF):
-            raise ValueError(f"cutoff {cutoff!r} cannot be set for Lucy's kernel (its support is √12 w)")
-        return Lucy(width)
+    fixed = {"lucy": (Lucy, LUCY_CUTOFF, "√12 w"), "paper-gaussian": (PaperGaussian, PAPER_CUTOFF, "4 w")}
+    if name in fixed:
+        kernel, support, text = fixed[name]
+        if cutoff is not None and not math.isclose(cutoff, support):
+            raise ValueError(f"cutoff {cutoff!r} cannot be set for the {name} kernel (its support is {text})")
+        return kernel(width)
     return Gaussian(width) if cutoff is None else Gaussian(width, cutoff)
 
 

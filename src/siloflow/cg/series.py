@@ -23,7 +23,7 @@ from ..io.liggghts import list_liggghts_frames, read_liggghts
 from ..io.durable import durable_file, require_space
 from ..io.rundir import RunDirectory
 from ..io.snapshots import SnapshotSeries
-from .fields import Fields, Frame, frame_from_snapshot
+from .fields import INSTANTANEOUS, Fields, Frame, frame_from_snapshot
 from .grids import parse_grid
 from .kernels import Kernel
 
@@ -140,14 +140,14 @@ def open_liggghts(particles: str | Path, pairs: str | Path | None = None, walls:
 
 
 def suggested_spacing(kernel: Kernel, big_radius: float) -> float:
-    """min(w, r_b)/2 (m): the grid spacing the command line and the reproduction use by default, fine
-    enough to resolve the kernel and a particle."""
-    return 0.5 * min(kernel.width, big_radius)
+    """min(σ, r_b)/2 (m), σ the kernel's standard deviation: the grid spacing the command line and
+    the reproduction use by default, fine enough to resolve the kernel and a particle."""
+    return 0.5 * min(kernel.sigma, big_radius)
 
 
 def coarse_grain_source(source: Source, kernel: Kernel, grid: str = "rz", spacing: float | None = None,
                         blocks: int = 5, species_resolved: bool = True,
-                        progress: Callable[[int, int], None] | None = None) -> xr.Dataset:
+                        progress: Callable[[int, int], None] | None = None, kinetic: str = INSTANTANEOUS) -> xr.Dataset:
     """Time-averaged fields of the selected snapshots (see :class:`~siloflow.cg.Fields`) on the grid
     ``grid`` (:func:`~siloflow.cg.parse_grid`) over the silo; a grid without counts (``rz``, ``xyz``)
     has its points ``spacing`` (m) apart, which must then be given (see :func:`suggested_spacing`)."""
@@ -156,7 +156,7 @@ def coarse_grain_source(source: Source, kernel: Kernel, grid: str = "rz", spacin
     if spacing is not None and not (math.isfinite(spacing) and spacing > 0):
         raise ValueError(f"grid spacing must be a positive length, got {spacing!r}")
     fields = Fields(parse_grid(grid, source.cylinder_radius, source.z_range, spacing), kernel,
-                    species_resolved=species_resolved)
+                    species_resolved=species_resolved, kinetic=kinetic)
     for k, frame in enumerate(source.frames()):
         fields.compute(frame, reset=False)
         if progress:

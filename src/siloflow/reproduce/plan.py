@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import tomllib
 from pathlib import Path
+from typing import Literal
 
 import tomli_w
 
@@ -35,7 +36,13 @@ class Plan(BaseModel):
     run: dict = Field(default_factory=dict, description="run config keys over run_preset (as in a run's TOML)")
     reference_aperture: float = Field(gt=0, description="R standing for the paper's 12 r_b (r_b)")
     apertures: list[float] = Field(min_length=1, description="orifice radii of the sweep (r_b)")
-    widths: list[float] = Field([0.5, 1.0, 2.0], min_length=1, description="coarse-graining widths w (r_b)")
+    widths: list[float] = Field([0.5, 1.0, 2.0], min_length=1,
+                                description="coarse-graining widths w (r_b), in the kernel's convention")
+    kernel: Literal["paper-gaussian", "gaussian"] = Field(
+        "paper-gaussian", description="paper-gaussian: the paper's exp(-R²/4w²) cut at 4w; gaussian: σ = w, cut at 4σ")
+    kinetic: Literal["instantaneous", "mean-field"] = Field(
+        "instantaneous", description="kinetic stresses against each snapshot's velocity field (the paper's eq. 7) "
+                                     "or against the time-averaged one")
     remove_duration: float = Field(gt=0, description="discharge in remove mode, for W_f(t) and W_r(t) (s)")
     reinsert_duration: float = Field(gt=0, description="discharge in reinsert mode, for the fields (s)")
     snapshot_interval: float = Field(gt=0, description="snapshots of the reinsert discharge (s)")

@@ -125,7 +125,7 @@ def run_sweep(plan: Plan, out: str | Path, scheduler: str | None = None, workers
                        needs="bed")
         for a, w in plan.field_tasks():
             submit(fields_name(a, w), coarse_grain, runs / run_name(a, "reinsert"), fields / fields_name(a, w),
-                   w * r_b, plan.grid, plan.blocks, threads, needs=run_name(a, "reinsert"))
+                   w * r_b, plan.grid, plan.blocks, threads, plan.kernel, plan.kinetic, needs=run_name(a, "reinsert"))
         start = time.perf_counter()
         for future in as_completed(list(futures.values())):
             name = future.key

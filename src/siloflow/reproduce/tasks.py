@@ -12,7 +12,9 @@ from pathlib import Path
 
 import numba
 
-from ..cg import Gaussian, coarse_grain_source, open_run, suggested_spacing, write_fields
+import xarray as xr
+
+from ..cg import coarse_grain_source, make_kernel, open_run, suggested_spacing, write_fields
 from ..experiments import Config, RunError, SiloRun, config_from_dict
 from ..experiments.checkpoint import checkpoints
 from ..io.rundir import RunDirectory
@@ -63,13 +65,28 @@ def discharge(plan: Plan, bed: str | Path, directory: str | Path, aperture: floa
     return {**summary, "task": directory.name, "skipped": False, "task_time": time.perf_counter() - start}
 
 
+def _made_as(path: Path, kernel, kinetic: str) -> bool:
+    """Whether the fields at ``path`` were made with this kernel and kinetic-stress definition
+    (files of other definitions are the sweep's own, made before, and are made again)."""
+    try:
+        with xr.open_dataset(path, engine="h5netcdf") as ds:
+            attrs = ds.attrs
+            return (attrs.get("kernel_name") == kernel.name and attrs.get("kinetic_stress") == kinetic
+                    and attrs.get("width") == kernel.width)
+    except (OSError, ValueError):
+        return False
+
+
 def coarse_grain(run_directory: str | Path, path: str | Path, width: float, grid: str = "rz", blocks: int = 5,
-                 threads: int | None = None, _after=None) -> dict:
+                 threads: int | None = None, kernel: str = "paper-gaussian", kinetic: str = "instantaneous",
+                 _after=None) -> dict:
     """Time-averaged fields of a discharge's steady window (the whole discharge after its first
-    quarter when no steady window was found) with kernel width ``width`` (m), to ``path``;
-    nothing for a discharge that clogged."""
+    quarter when no steady window was found) with the kernel ``kernel`` of width ``width`` (m, in
+    the kernel's convention) and the kinetic stresses by ``kinetic``, to ``path``; nothing for a
+    discharge that clogged. A file there already is kept if it was made the same way."""
     path = Path(path)
-    if path.exists():
+    chosen = make_kernel(kernel, width)
+    if path.exists() and _made_as(path, chosen, kinetic):
         return {"task": path.name, "skipped": True}
     start = time.perf_counter()
     if threads:
@@ -82,10 +99,10 @@ def coarse_grain(run_directory: str | Path, path: str | Path, width: float, grid
         return {"task": path.name, "skipped": True, "clogged": True}
     t_min = None if summary["flow"].get("steady") else 0.25 * files.config_data()["protocol"]["discharge_duration"]
     source = open_run(run_directory, t_min=t_min)
-    kernel = Gaussian(width)
-    dataset = coarse_grain_source(source, kernel, grid, suggested_spacing(kernel, source.big_radius), blocks=blocks)
+    dataset = coarse_grain_source(source, chosen, grid, suggested_spacing(chosen, source.big_radius), blocks=blocks,
+                                  kinetic=kinetic)
     dataset.attrs["steady_window"] = int(bool(summary["flow"].get("steady")))
     path.parent.mkdir(parents=True, exist_ok=True)
-    write_fields(dataset, path)
+    write_fields(dataset, path, force=True)
     return {"task": path.name, "skipped": False, "task_time": time.perf_counter() - start,
             "snapshots": len(source.times)}
