@@ -12,7 +12,7 @@ from scipy.special import ive
 from siloflow.cg import (AxisymmetricGrid, CartesianGrid, Fields, Frame, Gaussian, Lucy, PaperGaussian, coarse_grain,
                          derive, make_kernel, parse_grid)
 from siloflow.cli import parse_length
-from siloflow.cg.accumulate import N_CHANNELS, N_SPECIES_CHANNELS
+from siloflow.cg.accumulate import N_CHANNELS, N_PARTIAL_CHANNELS
 from siloflow.cg.fields import accumulate_frame
 from siloflow.cg.kernels import (SERIES_CELLS, SERIES_TERMS, _g_values, quadrature_table, ring_moments, scaled_bessel_i012,
                                  segment_integral, series_table)
@@ -433,7 +433,7 @@ def test_fields_sum_neighbouring_frames_past_the_memory_limit(rng):
     frames = [random_frame(np.random.default_rng(seed)) for seed in range(11, 16)]
     grid = AxisymmetricGrid(r=np.linspace(0, CYLINDER, 5), z=np.linspace(0, 0.05, 4))
     kernel = Gaussian(0.006)
-    unlimited, limited = Fields(grid, kernel), Fields(grid, kernel, memory_limit=3 * 8 * 20 * (N_CHANNELS + 7 * N_SPECIES_CHANNELS))
+    unlimited, limited = Fields(grid, kernel), Fields(grid, kernel, memory_limit=3 * 8 * 20 * (N_CHANNELS + 7 * N_PARTIAL_CHANNELS))
     for f in frames:
         unlimited.compute(f, reset=False)
         limited.compute(f, reset=False)

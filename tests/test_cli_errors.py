@@ -1,6 +1,7 @@
 """Bad input at the command line: one line naming the value or path, exit 2, nothing created or changed."""
 
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -94,6 +95,16 @@ CASES = [
     ("cg --width 1e6", lambda t, r: ["cg", run_copy(r, t), "--width", "1e6"], "--width 1e6"),
     ("cg --t-min nan", lambda t, r: ["cg", run_copy(r, t), "--width", "1rb", "--t-min", "nan"], "--t-min nan"),
     ("cg --width -1rb", lambda t, r: ["cg", run_copy(r, t), "--width", "-1rb"], "width '-1rb' must be a positive"),
+    # --force replaces a regular file only
+    ("export --force onto /dev/null", lambda t, r: ["export-vtu", run_copy(r, t), "--out", "/dev/null", "--force"],
+     "/dev/null is a device"),
+    ("export --force onto a FIFO", lambda t, r: os.mkfifo(t / "pipe") or
+     ["export-vtu", run_copy(r, t), "--out", str(t / "pipe"), "--force"], "pipe is not a regular file"),
+    ("cg --force onto a directory", lambda t, r: (t / "dir").mkdir() or
+     ["cg", run_copy(r, t), "--width", "1rb", "--out", str(t / "dir"), "--force"], "dir is a directory"),
+    ("cg --force onto a link", lambda t, r: (t / "target.nc").write_text("x") and (t / "link.nc").symlink_to(
+        t / "target.nc") or ["cg", run_copy(r, t), "--width", "1rb", "--out", str(t / "link.nc"), "--force"],
+     "link.nc is a symbolic link"),
 ]
 
 

@@ -6,7 +6,7 @@ to its own points only, so threads never write to the same memory and need no at
 is proportional to (particles + branches × nodes) × grid points inside the kernel's support.
 
 Channels of ``out[point, channel]`` (``CHANNELS``) and of ``out_species[point·S + species, channel]``
-(``SPECIES_CHANNELS``), points numbered with z slowest; vectors and tensors are in the grid's basis — (x, y, z) for a Cartesian
+(``PARTIAL_CHANNELS``), points numbered with z slowest; vectors and tensors are in the grid's basis — (x, y, z) for a Cartesian
 grid, (r, θ, z) of the evaluation point for an axisymmetric one; tensors row-major, first index the
 force (or velocity) component, second the branch (or velocity) component.
 
@@ -29,9 +29,9 @@ from .kernels import NODE_COUNTS, kernel_value, quadrature_rule, ring_moments, s
 CHANNELS = {"density": 0, "solid_fraction": 1, "momentum": slice(2, 5), "momentum_flux": slice(5, 14),
             "contact_stress": slice(14, 23), "wall_force_density": slice(23, 26), "kinetic_stress": slice(26, 35)}
 N_CHANNELS = 35
-SPECIES_CHANNELS = {"density": 0, "solid_fraction": 1, "momentum": slice(2, 5), "momentum_flux": slice(5, 14),
+PARTIAL_CHANNELS = {"density": 0, "solid_fraction": 1, "momentum": slice(2, 5), "momentum_flux": slice(5, 14),
                     "partial_kinetic_stress": slice(14, 23)}
-N_SPECIES_CHANNELS = 23
+N_PARTIAL_CHANNELS = 23
 _MOMENTUM, _FLUX, _STRESS, _WALL, _KINETIC = 2, 5, 14, 23, 26
 _PARTIAL_KINETIC = 14
 EMPTY_SOLID_FRACTION = 1e-6  # below this solid fraction the velocity field is set to 0
@@ -417,7 +417,7 @@ def ring_points(r_grid: np.ndarray, sigma: float, arc_spacing: float) -> np.ndar
 
 
 _POINT_COLUMNS = 11  # Σ V φ, then ρ, P (x, y, z), K (xx, yy, zz, xy, xz, yz) at one point of a ring
-_SPECIES_COLUMNS = 10  # ρ_j, P_j, K_j
+_PARTIAL_COLUMNS = 10  # ρ_j, P_j, K_j
 
 
 @nb.njit(cache=True, inline="always")
@@ -483,7 +483,7 @@ def accumulate_kinetic_axisymmetric(kind, w, h, amplitude, r_grid, z_grid, row_o
     q_max = 0
     for ir in range(n_r):
         q_max = max(q_max, points_per_ring[ir])
-    columns = _POINT_COLUMNS + _SPECIES_COLUMNS * n_species
+    columns = _POINT_COLUMNS + _PARTIAL_COLUMNS * n_species
     for j in nb.prange(row_order.shape[0]):
         iz = row_order[j]
         z = z_grid[iz]
@@ -544,7 +544,7 @@ def accumulate_kinetic_axisymmetric(kind, w, h, amplitude, r_grid, z_grid, row_o
                     buffer[row, 0] += volume[i] * phi
                     _add_point(buffer, row, 1, m, vx, vy, vz, phi)
                     if 0 <= s < n_species:
-                        _add_point(buffer, row, _POINT_COLUMNS + _SPECIES_COLUMNS * s, m, vx, vy, vz, phi)
+                        _add_point(buffer, row, _POINT_COLUMNS + _PARTIAL_COLUMNS * s, m, vx, vy, vz, phi)
             point = iz * n_r + ir
             weight = 1.0 / n_points
             for row in range(n_points):
@@ -556,7 +556,7 @@ def accumulate_kinetic_axisymmetric(kind, w, h, amplitude, r_grid, z_grid, row_o
                     vx, vy, vz = buffer[row, 2] / rho, buffer[row, 3] / rho, buffer[row, 4] / rho
                 _fluctuation_stress(buffer, row, 1, vx, vy, vz, out, point, _KINETIC, c, sn, weight)
                 for sp in range(n_species):
-                    _fluctuation_stress(buffer, row, _POINT_COLUMNS + _SPECIES_COLUMNS * sp, vx, vy, vz,
+                    _fluctuation_stress(buffer, row, _POINT_COLUMNS + _PARTIAL_COLUMNS * sp, vx, vy, vz,
                                         out_species, point * n_species + sp, _PARTIAL_KINETIC, c, sn, weight)
 
 
@@ -571,10 +571,10 @@ def instantaneous_kinetic(out: np.ndarray, out_species: np.ndarray) -> None:
     outer = (momentum[:, :, None] * velocity[:, None, :]).reshape(-1, 9)
     out[:, CHANNELS["kinetic_stress"]] = -(out[:, CHANNELS["momentum_flux"]] - outer)
     if out_species.shape[1]:
-        rho_j = out_species[..., SPECIES_CHANNELS["density"]]
-        p_j = out_species[..., SPECIES_CHANNELS["momentum"]]
+        rho_j = out_species[..., PARTIAL_CHANNELS["density"]]
+        p_j = out_species[..., PARTIAL_CHANNELS["momentum"]]
         v = velocity[:, None, :]
         cross = (p_j[..., :, None] * v[..., None, :] + v[..., :, None] * p_j[..., None, :]
                  - rho_j[..., None, None] * v[..., :, None] * v[..., None, :])
-        out_species[..., SPECIES_CHANNELS["partial_kinetic_stress"]] = -(
-            out_species[..., SPECIES_CHANNELS["momentum_flux"]] - cross.reshape(cross.shape[:-2] + (9,)))
+        out_species[..., PARTIAL_CHANNELS["partial_kinetic_stress"]] = -(
+            out_species[..., PARTIAL_CHANNELS["momentum_flux"]] - cross.reshape(cross.shape[:-2] + (9,)))

@@ -41,7 +41,7 @@ import numba
 import numpy as np
 import xarray as xr
 
-from .accumulate import (CHANNELS, EMPTY_SOLID_FRACTION, N_CHANNELS, N_SPECIES_CHANNELS, SPECIES_CHANNELS,
+from .accumulate import (CHANNELS, EMPTY_SOLID_FRACTION, N_CHANNELS, N_PARTIAL_CHANNELS, PARTIAL_CHANNELS,
                          accumulate_axisymmetric, accumulate_cartesian, accumulate_kinetic_axisymmetric,
                          instantaneous_kinetic, ring_points)
 from .grids import AxisymmetricGrid, CartesianGrid
@@ -162,7 +162,7 @@ def accumulate_frame(frame: Frame, grid, kernel: Kernel, species_resolved: bool 
     n_species = frame.species_radius.size if species_resolved else 0
     internal = tuple(reversed(grid.shape))  # z first: one row per thread
     out = np.zeros(internal + (N_CHANNELS,))
-    out_species = np.zeros(internal + (n_species, N_SPECIES_CHANNELS))
+    out_species = np.zeros(internal + (n_species, N_PARTIAL_CHANNELS))
     position = np.ascontiguousarray(frame.position, np.float64)
     order = np.argsort(position[:, 2], kind="stable")
     if frame.has_contacts:
@@ -179,7 +179,7 @@ def accumulate_frame(frame: Frame, grid, kernel: Kernel, species_resolved: bool 
               np.ascontiguousarray(frame.volume, np.float64), np.ascontiguousarray(frame.species, np.int64), order,
               position[order, 2], start, vector, force, branch_order, low[branch_order], reach,
               points, point_force, point_order, points[point_order, 2], out.reshape(-1, N_CHANNELS),
-              out_species.reshape(-1, N_SPECIES_CHANNELS))
+              out_species.reshape(-1, N_PARTIAL_CHANNELS))
     if isinstance(grid, AxisymmetricGrid):
         threads = numba.get_num_threads()
         row_order = np.argsort(np.arange(grid.z.size) % threads, kind="stable")  # thread t: rows t, t + T, …
@@ -192,7 +192,7 @@ def accumulate_frame(frame: Frame, grid, kernel: Kernel, species_resolved: bool 
         accumulate_cartesian(kind, w, h, amplitude, grid.x, grid.y, grid.z, table_x, table_w, *common)
         if kinetic == INSTANTANEOUS:
             points = math.prod(internal)
-            instantaneous_kinetic(out.reshape(points, N_CHANNELS), out_species.reshape(points, n_species, N_SPECIES_CHANNELS))
+            instantaneous_kinetic(out.reshape(points, N_CHANNELS), out_species.reshape(points, n_species, N_PARTIAL_CHANNELS))
     else:
         raise TypeError(f"not a grid: {grid!r}")
     axes = tuple(range(len(internal) - 1, -1, -1))
@@ -237,13 +237,13 @@ def derive(channels: np.ndarray, species: np.ndarray, species_radius: np.ndarray
     if species.shape[-2] == 0:
         return fields
     part = np.moveaxis(species, -2, 0)  # species first
-    rho_j = part[..., SPECIES_CHANNELS["density"]]
-    phi_j = part[..., SPECIES_CHANNELS["solid_fraction"]]
-    momentum_j = part[..., SPECIES_CHANNELS["momentum"]]
-    flux_j = _tensor(part[..., SPECIES_CHANNELS["momentum_flux"]])
+    rho_j = part[..., PARTIAL_CHANNELS["density"]]
+    phi_j = part[..., PARTIAL_CHANNELS["solid_fraction"]]
+    momentum_j = part[..., PARTIAL_CHANNELS["momentum"]]
+    flux_j = _tensor(part[..., PARTIAL_CHANNELS["momentum_flux"]])
     filled_j = phi_j > EMPTY_SOLID_FRACTION
     if instantaneous:
-        partial_kinetic = _tensor(part[..., SPECIES_CHANNELS["partial_kinetic_stress"]])
+        partial_kinetic = _tensor(part[..., PARTIAL_CHANNELS["partial_kinetic_stress"]])
     else:
         partial_kinetic = -(flux_j - _outer(momentum_j, velocity) - _outer(velocity, momentum_j)
                             + rho_j[..., None, None] * _outer(velocity, velocity))
@@ -333,7 +333,7 @@ class Fields:
 
     def _frame_bytes(self, n_species: int) -> int:
         """The memory one frame's primary fields take."""
-        return 8 * math.prod(self.grid.shape) * (N_CHANNELS + n_species * N_SPECIES_CHANNELS)
+        return 8 * math.prod(self.grid.shape) * (N_CHANNELS + n_species * N_PARTIAL_CHANNELS)
 
     def _refuse_too_large(self, n_species: int):
         needed = self._frame_bytes(n_species)

@@ -230,7 +230,7 @@ def _erf_difference(a, b):
 def segment_integral(kind, w, h, amplitude, ax, ay, az, bx, by, bz, table_x, table_w):
     """ψ = ∫₀¹ φ(a + s b) ds (1/m³): the kernel integrated along the branch from the particle centre
     x_i (s = 0) to x_i − b (s = 1), seen from r at offset a = r − x_i; b = r_ij = x_i − x_j for a pair
-    (SPEC §7, paper eq. 5).
+    (paper eq. 5).
 
     Gaussian: exact, including the truncation: with s₀ = −a·b/|b|² and d⊥ the distance from r to the
     line, ψ = A e^(−d⊥²/2w²) √(π/2) w/|b| [erf(|b|(s₂−s₀)/√2w) − erf(|b|(s₁−s₀)/√2w)] over the part

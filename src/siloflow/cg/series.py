@@ -20,7 +20,7 @@ import xarray as xr
 
 from importlib.metadata import version
 from ..io.liggghts import list_liggghts_frames, read_liggghts
-from ..io.durable import durable_file, require_space
+from ..io.durable import durable_file, refuse_unless_regular, require_space
 from ..io.rundir import RunDirectory
 from ..io.snapshots import SnapshotSeries
 from .fields import INSTANTANEOUS, Fields, Frame, frame_from_snapshot
@@ -171,11 +171,12 @@ def write_fields(dataset: xr.Dataset, path: str | Path, force: bool = False) -> 
     """Write ``dataset`` as NetCDF-4 (h5netcdf): to a temporary file first, then renamed, so an
     existing file is replaced only by a complete one (and only with ``force``)."""
     path = Path(path)
+    refuse_unless_regular(path)
     if path.exists() and not force:
         raise ValueError(f"{path} exists; pass --force to overwrite it")
     if not path.parent.is_dir():
         raise ValueError(f"{path.parent} is not a directory")
     require_space(path.parent, dataset.nbytes)
-    with durable_file(path) as tmp:
+    with durable_file(path, unique=True) as tmp:
         dataset.to_netcdf(tmp, engine="h5netcdf")
     return path

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import errno
 import os
+import stat
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -50,11 +51,29 @@ def replace_durably(tmp: Path, path: Path) -> None:
     fsync_directory(path.parent)
 
 
+def refuse_unless_regular(path: Path) -> None:
+    """Raise ValueError unless ``path`` is absent or a regular file: a write renames a new file over
+    ``path``, which would replace a device, a link, a directory or a pipe with a plain file."""
+    try:
+        mode = os.lstat(path).st_mode
+    except FileNotFoundError:
+        return
+    if not stat.S_ISREG(mode):
+        kind = ("a symbolic link" if stat.S_ISLNK(mode) else "a directory" if stat.S_ISDIR(mode)
+                else "a device" if stat.S_ISCHR(mode) or stat.S_ISBLK(mode) else "not a regular file")
+        raise ValueError(f"{path} is {kind}: an output replaces only a regular file")
+
+
 @contextmanager
-def durable_file(path: Path):
+def durable_file(path: Path, unique: bool = False):
     """A temporary path beside ``path`` for the block to write; when the block ends it is fsynced
-    and renamed to ``path`` (durably), when the block fails it is removed and ``path`` is as it was."""
-    tmp = path.with_name(f".{path.name}.tmp")
+    and renamed to ``path`` (durably), when the block fails it is removed and ``path`` is as it was.
+    ``path`` must be absent or a regular file. The temporary name is fixed (a run directory has one
+    writer, and its repair knows the name), or ``unique`` to this process, for outputs that two
+    processes may write at once."""
+    path = Path(path)
+    refuse_unless_regular(path)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp" if unique else f".{path.name}.tmp")
     try:
         yield tmp
     except BaseException:

@@ -77,6 +77,7 @@ def manifest(plan: Plan) -> dict:
     config = plan.base_config()
     species = config.species_table()
     return {"apertures": plan.apertures, "reference_apertures": plan.reference_apertures(), "widths": plan.widths,
+            "kernel": plan.kernel, "kinetic": plan.kinetic,
             "big_radius": config.particles.big_radius, "species_radius": list(species.radius),
             "density": species.density, "gravity": config.numerics.gravity,
             "cylinder_radius": config.silo.cylinder_radius, "particles": config.particles.count,

@@ -28,7 +28,7 @@ def _check_same(files: RunDirectory, config: Config) -> None:
 
 
 def settle_bed(plan: Plan, directory: str | Path, threads: int | None = None) -> dict:
-    """Gas, settling, size reduction and settling again (SPEC §5.1–4), stopped at the opening."""
+    """Gas, settling, size reduction and settling again (docs/experiment.md), stopped at the opening."""
     files = RunDirectory(directory)
     start = time.perf_counter()
     config = plan.base_config()
