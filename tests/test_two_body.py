@@ -224,7 +224,7 @@ def test_hertz_head_on_wall_contact_time_and_restitution(wall, radius):
         species = sf.SpeciesTable((radius,))
         engine = sf.Engine([x0], radii=[radius], species_table=species, material=material, walls=walls,
                            velocities=[-speed * normal], dt=t_c / 1000, gravity=(0, 0, 0))
-        in_contact, touched = 0, False
+        in_contact, touched, in_contact_now = 0, False, False
         while not touched or in_contact_now:
             engine.step(1)
             in_contact_now = len(engine.contacts().wall_pairs) > 0
