@@ -1,6 +1,7 @@
 """`siloflow reproduce` end to end on a reduced plan: a sweep killed and continued, branched
 discharges equal to the full protocol, figures that draw the fields, tables and the report."""
 
+import html
 import json
 import os
 import shutil
@@ -16,7 +17,7 @@ import xarray as xr
 
 from siloflow.analysis import findings as F
 from siloflow.analysis import read_table
-from siloflow.analysis.paper import axis_profile, orifice_profile
+from siloflow.analysis.paper import axis_band, kernel_sigma, orifice_profile, sqrt_profile_fit
 from siloflow.experiments import RunError, SiloRun
 from siloflow.io import read_snapshot
 from siloflow.report import FIGURES, load_results, tables
@@ -235,12 +236,14 @@ def test_tables_hold_the_summaries_and_the_orifice_values(sweep):
         if remove.get("steady"):
             assert row["W_f"] == remove["W_f"]["mean"] and row["W_r"] == remove["W_r"]["mean"]
         ds = xr.open_dataset(out / "fields" / fields_name(a, results.fine_width))
-        assert row["phi_c"] == pytest.approx(float(orifice_profile(ds["solid_fraction"])[0]))
-        assert row["v_c"] == pytest.approx(-float(orifice_profile(ds["velocity_z"])[0]))
-        assert 0 < row["phi_c"] < 0.7 and row["v_c"] > 0
+        R = a * R_B
+        v = -orifice_profile(ds["velocity_z"])
+        assert row["phi_c"] == pytest.approx(float(axis_band(orifice_profile(ds["solid_fraction"]), R)))
+        assert row["v_c"] == pytest.approx(sqrt_profile_fit(v["r"].values, v.values, R, kernel_sigma(ds.attrs))["amplitude"])
+        assert 0 < row["phi_c"] < 0.7 and row["v_c"] > 0 and row["v_c_uncertainty"] > 0
     for entry in computed["transition"]:
         ds = xr.open_dataset(out / "fields" / fields_name(entry["aperture"], entry["width"]))
-        p = axis_profile(ds["kinetic_pressure"])
+        p = axis_band(ds["kinetic_pressure"], entry["aperture"] * R_B)
         z = p["z"].values
         bulk = (z >= 0) & (z <= results.bulk_top(entry["aperture"]))
         best = z[bulk][np.argmax(p.values[bulk])]
@@ -366,49 +369,52 @@ def test_cli_refuses_bad_input_and_another_plan_in_the_same_directory(sweep, tmp
 def test_each_finding_is_computed_from_the_tables_and_fields_it_names(sweep):
     results, out, plan = sweep["results"], sweep["out"], sweep["plan"]
     found = {f["number"]: f for f in json.loads((out / "tables.json").read_text())["findings"]}
-    assert set(found) == {"1a", "1b", "2", "3a", "3b", "3c", "3d", "3e", "3f", "4a", "4b", "5a", "5b", "5c", "5d",
-                          "6a", "6b", "6c"}
+    assert set(found) == {"1a", "1b", "1c", "2a", "2b", "3a", "3b", "3c", "3d", "3e", "3f", "4a", "4b", "4c", "5a",
+                          "5b", "5c", "5d", "5e", "5f", "5g", "6a", "6b", "6c", "6d", "6e", "6f"}
     for f in found.values():
         assert f["verdict"] in (F.HOLDS, F.FAILS, F.UNMEASURABLE) and f["criterion"] and f["quantity"], f
-        assert (f["verdict"] == F.UNMEASURABLE) == ("reason" in f), f
+        assert f["figure"] and (f["verdict"] == F.UNMEASURABLE) == ("reason" in f), f
     fine = results.fine_width
     flows = {a: json.loads((out / "runs" / run_name(a, m) / "summary.json").read_text())["flow"]
              for a in plan.apertures for m in ("remove",)}
-    sigmas = [(f["W_f"]["mean"] - f["W_r"]["mean"]) / np.hypot(f["W_f"]["uncertainty"], f["W_r"]["uncertainty"])
-              for f in flows.values() if f.get("steady") and f["W_r_stationary"]]
-    if sigmas:
-        assert found["1a"]["value"] == pytest.approx(max(abs(x) for x in sigmas))
+    relative = [f["W_r"]["mean"] / f["W_f"]["mean"] - 1 for f in flows.values()
+                if f.get("steady") and f["W_r_stationary"]]
+    if relative:
+        assert found["1a"]["relative_difference"] == pytest.approx(relative)
+        assert abs(found["1a"]["value"]) == pytest.approx(max(abs(x) for x in relative))
         assert found["1b"]["value"] == pytest.approx(np.mean([f["phi_bulk"]["mean"] for f in flows.values()
                                                               if f.get("steady")]))
     scaled, rms = [], []
     for a in plan.apertures:
         ds = xr.open_dataset(out / "fields" / fields_name(a, fine))
         reinsert = json.loads((out / "runs" / run_name(a, "reinsert") / "summary.json").read_text())["flow"]
-        v = -orifice_profile(ds["velocity_z"])
-        phi = orifice_profile(ds["solid_fraction"])
         R = a * R_B
-        scaled.append(reinsert["W_f"]["mean"] / (results.density * float(phi[0]) * float(v[0]) * np.pi * R**2))
-        inside = v["r"].values <= 0.9 * R
-        x = v["r"].values[inside] / R
-        rms.append(np.sqrt(np.mean((v.values[inside] / float(v[0]) - np.sqrt(1 - x**2)) ** 2)))
+        v = -orifice_profile(ds["velocity_z"])
+        fit = sqrt_profile_fit(v["r"].values, v.values, R, kernel_sigma(ds.attrs), 0.8)
+        phi_c = float(axis_band(orifice_profile(ds["solid_fraction"]), R))
+        scaled.append(reinsert["W_f"]["mean"] / (results.density * phi_c * fit["amplitude"] * np.pi * R**2))
+        rms.append(fit["relative_residual"])
         if a == plan.apertures[0]:
-            p = axis_profile(ds["contact_pressure"])
+            p = axis_band(ds["contact_pressure"], R)
             near = p.where((p["z"] >= 0) & (p["z"] <= 2 * R), drop=True).values
             assert found["4a"]["per_aperture"][str(a)]["outlet_ratio"] == pytest.approx(near[0] / near.max())
-    assert found["2"]["values"] == pytest.approx(scaled)
+    assert found["2a"]["values"] == pytest.approx(scaled)
     assert found["3a"]["per_aperture"] == pytest.approx(rms)
     assert found["3a"]["value"] == pytest.approx(max(rms))
     h_c = {(e["aperture"], e["width"]): e["h_c"] for e in tables(results)["transition"]}
     assert found["5c"]["h_c_over_R"] == pytest.approx([h_c[(a, fine)] / (a * R_B) for a in plan.apertures])
-    spans = [h_c[(results.main_aperture, w)] for w in plan.widths]
-    assert found["5d"]["value"] == pytest.approx((max(spans) - min(spans)) / R_B)
+    spans = [h_c[(results.main_aperture, w)] - h_c[(results.main_aperture, fine)] for w in plan.widths]
+    assert found["5d"]["value"] == pytest.approx(max(abs(x) for x in spans) / R_B)
     ds = results.fields_of(results.main_aperture, fine)
-    near = ds.isel(r=0).where((ds["z"] >= 0) & (ds["z"] <= 2 * results.main_aperture * R_B), drop=True)
-    assert found["6a"]["per_species"] == pytest.approx(near["partial_kinetic_pressure"].mean("z").values)
-    assert found["6b"]["per_species"] == pytest.approx(
-        near["partial_kinetic_pressure_per_solid_fraction"].mean("z").values)
+    R = results.main_aperture * R_B
+    p_j, phi_j = (axis_band(ds[name], R).sel(z=slice(0, 2 * R)).mean("z").values
+                  for name in ("partial_kinetic_pressure", "partial_solid_fraction"))
+    radius = np.log(results.species_radius)
+    assert found["6a"]["value"] == pytest.approx(np.polyfit(radius, np.log(p_j), 1)[0])
+    assert found["6b"]["value"] == pytest.approx(np.polyfit(radius, np.log(p_j / phi_j), 1)[0])
     page = (out / "report.html").read_text()
     assert "The paper's findings" in page and all(f">{n}<" in page for n in found)
+    assert all(html.escape(text) in page for text in results.conventions().values())
 
 
 def test_a_clogged_aperture_is_reported_and_left_out_while_the_others_finish(sweep, tmp_path, capsys):

@@ -13,8 +13,8 @@ import math
 import numpy as np
 from matplotlib.figure import Figure
 
-from ..analysis.paper import axis_profile, orifice_profile
-from .results import SweepResults, orifice_values, tables, transition_heights
+from ..analysis.paper import axis_profile, orifice_profile, sqrt_fit
+from .results import SweepResults, orifice_values, transition_heights
 
 CMAP = "viridis"
 
@@ -25,6 +25,14 @@ def _label(a: float) -> str:
 
 def _width_label(w: float) -> str:
     return f"w = {w:g} r_b"
+
+
+def _conventions(fig, results: SweepResults, kinetic: bool = False) -> None:
+    """Say under the figure what its widths mean and, for kinetic stresses, against which mean
+    velocity the fluctuations are taken (from the field files' attributes)."""
+    conventions = results.conventions()
+    note = f"w: {conventions['kernel']}" + (f"; kinetic stress: {conventions['kinetic_stress']}" if kinetic else "")
+    fig.supxlabel(note, fontsize=7)
 
 
 def _species_labels(results: SweepResults) -> list[str]:
@@ -114,6 +122,7 @@ def figure_3(results: SweepResults) -> Figure:
     _map(fig, ax_b, results, ds, -ds["velocity_z"], a, "velocity_z", r"$-v_z$ (m/s)")
     ax_a.set_title(f"(a) solid fraction, {_label(a)}, {_width_label(w)}")
     ax_b.set_title(f"(b) vertical velocity, {_label(a)}, {_width_label(w)}")
+    _conventions(fig, results)
     return fig
 
 
@@ -140,17 +149,18 @@ def _orifice_figure(results, name, ylabel, sign, shape) -> Figure:
         r = profile["r"].values
         axes[0].plot(r / (2 * results.big_radius), profile.values, "o-", ms=3, color=colour, label=_label(a))
         axes[1].plot(r / R, profile.values / float(profile[0]), "o", ms=3, color=colour, label=_label(a))
-        centre.append((R, float(profile[0])))
+        values = orifice_values(results, a)
+        centre.append((R, values["v_c"], values["v_c_uncertainty"]))
     axes[0].set(xlabel=r"$r/2r_b$", ylabel=ylabel, title=f"(a) at the orifice (z = 0), {_width_label(w)}")
     axes[1].set(xlabel=r"$r/R$", ylabel=r"$v_z(r)/v_z(0)$" if shape else r"$\phi(r)/\phi(0)$",
                 title="(b) collapsed")
     if shape:
         x = np.linspace(0, 1, 101)
         axes[1].plot(x, np.sqrt(1 - x**2), "k-", label=r"$\sqrt{1-(r/R)^2}$")
-        R, v0 = np.array(centre).T
-        axes[2].plot(np.sqrt(R), v0, "ko", label="v_z(0)")
-        fit = tables(results).get("sqrt_fit")
-        if fit:
+        R, v0, dv0 = np.array(centre).T
+        axes[2].errorbar(np.sqrt(R), v0, dv0, fmt="ko", label=r"$v_c$: amplitude of the smoothed $\sqrt{1-(r/R)^2}$")
+        if R.size >= 2:
+            fit = sqrt_fit(R, v0, dv0, results.gravity)
             line = np.linspace(0, np.sqrt(R.max()) * 1.05, 50)
             axes[2].plot(line, fit["a"] * np.sqrt(results.gravity) * line, "k--",
                          label=rf"$v_z(0) = {fit['a']:.3f}\sqrt{{gR}}$")
@@ -160,6 +170,7 @@ def _orifice_figure(results, name, ylabel, sign, shape) -> Figure:
     for ax in axes[:2]:
         ax.legend(fontsize=7)
         ax.set_ylim(bottom=0)
+    _conventions(fig, results)
     return fig
 
 
@@ -172,6 +183,7 @@ def figure_6(results: SweepResults) -> Figure:
     _map(fig, ax, results, ds, ds["contact_pressure"], a, "contact_pressure",
          r"contact pressure $p^c$ (Pa)")
     ax.set_title(f"contact pressure, {_label(a)}, {_width_label(w)}")
+    _conventions(fig, results)
     return fig
 
 
@@ -187,6 +199,7 @@ def figure_7(results: SweepResults) -> Figure:
         _map(fig, ax, results, ds, ds["kinetic_pressure"], a, f"kinetic_pressure {_label(a)}",
              r"kinetic pressure $p^k$ (Pa)", bulk_scale=True)
         ax.set_title(f"({'abc'[k]}) {_label(a)} (for the paper's {names[k]}), {_width_label(w)}", fontsize=9)
+    _conventions(fig, results, kinetic=True)
     return fig
 
 
@@ -206,12 +219,13 @@ def _kinetic_axis_figure(results, curves, xlabel, title, cmap) -> Figure:
     for colour, (a, w, label, length) in zip(_colours(len(curves), cmap), curves):
         p = _bulk(results, a, axis_profile(results.fields_of(a, w)["kinetic_pressure"]))
         _axis_plot(ax, inset, p["z"].values / length, p.values, colour, label)
-        h = heights.get((a, w))
-        if h is not None and math.isfinite(h):
+        h = heights.get((a, w), (math.nan, math.nan))[0]
+        if math.isfinite(h):
             ax.axvline(h / length, color=colour, ls=":", lw=1)
     ax.set(xlabel=xlabel, ylabel=r"kinetic pressure $p^k(r=0)$ (Pa)", title=title)
     ax.legend(fontsize=8, loc="center right")
     inset.set_xlabel(xlabel, fontsize=7)
+    _conventions(fig, results, kinetic=True)
     return fig
 
 
@@ -256,6 +270,7 @@ def _species_figure(results, name, ylabel, title, labels, log_panel) -> Figure:
         inset.set_xlabel(r"$z/2r_b$", fontsize=7)
     axes[0].set(xlabel=r"$z/2r_b$", ylabel=ylabel)
     axes[0].legend(fontsize=7, loc="upper left")
+    _conventions(fig, results, kinetic=True)
     return fig
 
 
@@ -287,15 +302,16 @@ CAPTIONS = {
        "against t/t_d, remove mode (a); divided by ρ_p φ_c v_c π R² with φ_c, v_c at the centre of the orifice (b).",
     3: "Solid fraction (a) and downward velocity −v_z (b), azimuthally and time averaged in (r, z), reinsert mode.",
     4: "Solid fraction across the orifice (z = 0) for each aperture (a), and divided by its centre value against r/R (b).",
-    5: "Downward velocity across the orifice (a), collapsed against r/R with √(1 − (r/R)²) (b), and its centre value "
-       "against √R with the fit v_z(0) = a √(gR) (c).",
+    5: "Downward velocity across the orifice (a), collapsed against r/R with √(1 − (r/R)²) (b), and its centre value v_c "
+       "(the amplitude of √(1 − (r/R)²) smoothed by the kernel, fitted for r/R ≤ 0.8, ± its standard error) against √R "
+       "with the fit v_c = a √(gR) (c).",
     6: "Contact pressure p^c = −tr σ^c/3.",
     7: "Kinetic pressure p^k = −tr σ^k/3 for the apertures standing for the paper's R = 12 r_b, 12 r_m and 12 r_s; "
        "the colour scale ends at the largest value below the dashed line, 8 r_b under the top of the dense bed "
        "on the axis, where reinserted particles land and the surface avalanches into the crater.",
-    8: "Kinetic pressure on the axis against z/R for each aperture; the inset is semi-log; dotted lines mark h_c/R. "
-       "Axis profiles (Figs. 8-12) stop 8 r_b under the top of the dense bed on the axis.",
-    9: "Kinetic pressure on the axis for several kernel widths w; dotted lines mark h_c.",
+    8: "Kinetic pressure on the axis against z/R for each aperture; the inset is semi-log; dotted lines mark h_c/R "
+       "(read off the mean over r ≤ R/4). Axis profiles (Figs. 8-12) stop 8 r_b under the top of the dense bed on the axis.",
+    9: "Kinetic pressure on the axis for several kernel widths w; dotted lines mark h_c (read off the mean over r ≤ R/4).",
     10: "Cumulative kinetic pressure on the axis: the partial kinetic pressures of all species with r ≥ r'.",
     11: "Partial kinetic pressure of each species on the axis, linear (a) and semi-log (b).",
     12: "Partial kinetic pressure of each species divided by its solid fraction φ_j, on the axis.",

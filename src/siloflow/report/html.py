@@ -32,7 +32,7 @@ figcaption { font-size: 0.9em; color: #444; }
 pre { background: #f6f6f6; padding: 0.8em; overflow-x: auto; font-size: 0.8em; }
 .failed { color: #a00; }
 .holds { color: #070; font-weight: bold; } .fails { color: #a00; font-weight: bold; } .unmeasurable { color: #666; }
-td:nth-child(2), td:nth-child(3), td:nth-child(5) { text-align: left; }
+td:nth-child(2), td:nth-child(3), td:nth-child(4), td:nth-child(6) { text-align: left; }
 """
 
 
@@ -79,12 +79,12 @@ def draw_figures(results: SweepResults, directory: Path) -> dict[int, Path | str
 
 
 def _aperture_rows(t) -> str:
-    header = ["R/r_b", "R (m)", "W_f (kg/s)", "W_r (kg/s)", "φ_bulk", "W_f reinsert (kg/s)", "φ_c(0)",
-              "−v_z(0) (m/s)", "rms(v − v₀√(1−(r/R)²))/v₀"]
+    header = ["R/r_b", "R (m)", "W_f (kg/s)", "W_r (kg/s)", "φ_bulk", "W_f reinsert (kg/s)", "φ_c (r ≤ R/4)",
+              "v_c (m/s)", "rms(−v_z − v_c s)/v_c"]
     rows = [[f"{r['aperture']:g}", f"{r['R']:.4g}", _fmt(r["W_f"], r["W_f_uncertainty"]),
              _fmt(r["W_r"], r["W_r_uncertainty"]), _fmt(r["phi_bulk"], r["phi_bulk_uncertainty"], 3),
-             _fmt(r["W_f_reinsert"], r["W_f_reinsert_uncertainty"]), _fmt(r["phi_c"], None, 3),
-             _fmt(r["v_c"], r["v_c_uncertainty"], 3), _fmt(r["velocity_residual"], None, 2)]
+             _fmt(r["W_f_reinsert"], r["W_f_reinsert_uncertainty"]), _fmt(r["phi_c"], r["phi_c_uncertainty"], 3),
+             _fmt(r["v_c"], r["v_c_uncertainty"], 3), _fmt(r["velocity_residual"], r["velocity_residual_uncertainty"], 2)]
             for r in t["apertures"]]
     return _table(header, rows)
 
@@ -117,13 +117,14 @@ def _findings_rows(t) -> str:
         value = _fmt(f["value"], f["uncertainty"], 3)
         if "k" in f:  # Beverloo: C and k side by side
             value += f"; k = {_fmt(f['k'], f['k_uncertainty'], 3)}"
-        rows.append([f["number"], html.escape(f["finding"]), html.escape(f["quantity"]), value,
+        rows.append([f["number"], html.escape(f["finding"]), html.escape(f["figure"]), html.escape(f["quantity"]), value,
                      html.escape(f["criterion"]), f"<span class='{VERDICT_STYLE[f['verdict']]}'>{verdict}</span>"])
-    return _table(["", "finding (paper)", "quantity", "value", "criterion", "verdict"], rows)
+    return _table(["", "finding (paper)", "evidence", "quantity", "value", "criterion", "verdict"], rows)
 
 
 def _transition_rows(t) -> str:
-    rows = [[f"{e['aperture']:g}", f"{e['width']:g}", _fmt(e["h_c"], None, 3), _fmt(e["h_c_over_R"], None, 3)]
+    rows = [[f"{e['aperture']:g}", f"{e['width']:g}", _fmt(e["h_c"], e["h_c_uncertainty"], 3),
+             _fmt(e["h_c_over_R"], e["h_c_over_R_uncertainty"], 3)]
             for e in t["transition"]]
     return _table(["R/r_b", "w/r_b", "h_c (m)", "h_c/R"], rows)
 
@@ -158,20 +159,27 @@ def build_report(directory: str | Path, failed: dict | None = None) -> Path:
         parts.append(f"<div class='failed'><h2>Not available</h2><ul>{items}</ul></div>")
     excluded = "".join(f"<li>R = {e['aperture']:g} r_b: {html.escape(e['reason'])}</li>" for e in t["excluded"])
     parts += ["<h2>The paper's findings</h2>",
-              "<p>Each finding of the paper with the quantity that tests it, its value (± its standard error "
-              "where it has one), the criterion and the verdict. The criteria are in "
-              "<code>siloflow.analysis.findings</code> and docs/reproduce.md.</p>", _findings_rows(t),
+              "<p>Each finding of the paper with the figure or passage it rests on, the quantity that tests it, its "
+              "value (± its standard error where it has one), the criterion and the verdict. Axis quantities are means "
+              "over r ≤ R/4; standard errors come from the fields' block averages (h_c and h_m: a block bootstrap). "
+              f"Tests at α = {F.ALPHA:g}: a tolerance holds when every value is inside it at that level, fails when "
+              "Holm's correction across the apertures (or species) still finds one outside. The criteria are in "
+              "<code>siloflow.analysis.findings</code> and docs/reproduce.md.</p>",
+              f"<p>Coarse-graining: {html.escape(t['conventions']['kernel'])}; kinetic stress: "
+              f"{html.escape(t['conventions']['kinetic_stress'])}. Widths are given in r_b.</p>", _findings_rows(t),
               f"<p>Left out of every fit and finding:</p><ul>{excluded}</ul>" if excluded else "",
               "<h2>Flow rate and the orifice</h2>",
               "<p>W_f, W_r and φ_bulk: steady window of the remove-mode discharge (block averages); "
-              "W_f reinsert: the long reinsert-mode discharge; φ_c(0), v_z(0) and the profile residual: "
-              f"fields at z = 0 with w = {results.fine_width:g} r_b.</p>", _aperture_rows(t),
+              "W_f reinsert: the long reinsert-mode discharge; φ_c (the mean over r ≤ R/4), v_c (the amplitude of "
+              "−v_z(r) ≈ v_c s(r), s the √(1 − (r/R)²) profile smoothed by the kernel, fitted for r/R ≤ 0.8) and the "
+              f"fit's residual: fields at z = 0 with w = {results.fine_width:g} r_b.</p>", _aperture_rows(t),
               "<h2>Fits</h2><p>Beverloo W = C ρ_b √g (D − k d)^{5/2} on the reinsert-mode W_f (D = 2R, d the mean "
               "diameter, ρ_b = ρ_p φ_bulk), and v_z(0) against √R.</p>", _fit_rows(t),
-              "<h2>Transition height</h2><p>h_c: the maximum of the kinetic pressure on the axis above the orifice "
-              "(parabolic refinement between grid rows), up to 8 r_b below the top of the dense bed on the axis.</p>",
+              "<h2>Transition height</h2><p>h_c: the maximum of the kinetic pressure on the axis (r ≤ R/4) above the "
+              "orifice (parabolic refinement between grid rows), up to 8 r_b below the top of the dense bed on the axis; "
+              "± the standard deviation of a block bootstrap.</p>",
               _transition_rows(t),
-              f"<h2>Species on the axis</h2><p>Means over 0 ≤ z ≤ 2R on the axis, R = {results.main_aperture:g} r_b, "
+              f"<h2>Species on the axis</h2><p>Means over 0 ≤ z ≤ 2R on the axis (r ≤ R/4), R = {results.main_aperture:g} r_b, "
               f"w = {results.fine_width:g} r_b (Figs. 11, 12).</p>", _species_rows(results, t), "<h2>Figures</h2>"]
     for number, result in drawn.items():
         caption = html.escape(f"Fig. {number}. {CAPTIONS[number]}")
