@@ -166,8 +166,9 @@ def orifice_values(results: SweepResults, aperture: float) -> dict:
     blocks: ``phi_c``, the solid fraction over the disc r ≤ R/4 (:func:`axis_band`); ``v_c``, the
     amplitude A of −v_z(r) ≈ A s(r), s the √(1 − (r/R)²) profile smoothed by the kernel, fitted
     for r/R ≤ 0.8 (:func:`sqrt_profile_fit`); ``velocity_residual``, the fit's rms over A. Files
-    without blocks give the σ of the field's column on the axis instead."""
-    names = ("phi_c", "v_c", "velocity_residual")
+    without blocks give the σ of the field's column on the axis instead. ``phi_c_v_c``, their
+    product, has its own σ from the blocks (φ_c and v_c come from the same snapshots)."""
+    names = ("phi_c", "v_c", "velocity_residual", "phi_c_v_c")
     ds = results.fields_of(aperture, results.fine_width)
     if ds is None:
         return {**{k: math.nan for k in names}, **{f"{k}_uncertainty": math.nan for k in names}, "blocks": 0}
@@ -178,13 +179,15 @@ def orifice_values(results: SweepResults, aperture: float) -> dict:
     def centre(get):
         v = -orifice_profile(get("velocity_z"))
         fit = sqrt_profile_fit(v["r"].values, v.values, R, sigma, F.PROFILE_EDGE)
-        return [float(axis_band(orifice_profile(get("solid_fraction")), R)), fit["amplitude"], fit["relative_residual"]]
+        phi = float(axis_band(orifice_profile(get("solid_fraction")), R))
+        return [phi, fit["amplitude"], fit["relative_residual"], phi * fit["amplitude"]]
 
     value, error, blocks = block_estimate(centre, ds)
     if blocks < 2:
         error[0] = float(orifice_profile(ds["solid_fraction_uncertainty"])[0])
         speed = ds["velocity_z_uncertainty"] if "velocity_z_uncertainty" in ds else ds["velocity_uncertainty"].sel(i="z")
         error[1] = float(orifice_profile(speed)[0])
+        error[3] = value[3] * math.hypot(error[0] / value[0], error[1] / value[1])
     out = {**dict(zip(names, value.tolist())), **{f"{k}_uncertainty": float(e) for k, e in zip(names, error)},
            "blocks": blocks}
     results.cache[("orifice", aperture)] = out
@@ -346,10 +349,10 @@ def _orifice_findings(results: SweepResults, t: dict, rows: list[dict]) -> list[
     blocks = min((r["blocks"] for r in rows), default=0)
     scaled, scaled_err = [], []
     for r in rows:
-        value = r["W_f_reinsert"] / (results.density * r["phi_c"] * r["v_c"] * math.pi * r["R"] ** 2)
+        value = r["W_f_reinsert"] / (results.density * r["phi_c_v_c"] * math.pi * r["R"] ** 2)
         scaled.append(value)
-        scaled_err.append(abs(value) * math.sqrt(sum((r[f"{k}_uncertainty"] / r[k]) ** 2
-                                                     for k in ("W_f_reinsert", "phi_c", "v_c"))))
+        scaled_err.append(abs(value) * math.hypot(r["W_f_reinsert_uncertainty"] / r["W_f_reinsert"],
+                                                  r["phi_c_v_c_uncertainty"] / r["phi_c_v_c"]))
     criterion = f"change of W/(ρ_p φ_c v_c π R²) over the apertures, from its weighted line in 1/R, ≤ {F.TREND_TOLERANCE:g} of its mean"
     out = [_row("2a", "W / (ρ_p φ_c v_c π R²) is the same for every aperture (R is the only length scale)", "Fig. 2b",
                 "relative change across R of W_f/(ρ_p φ_c v_c π R²) (reinsert runs; φ_c over r ≤ R/4, v_c the "
