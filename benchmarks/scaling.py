@@ -1,13 +1,15 @@
-"""Cost per particle-step from 1e3 to 1e6 particles, and thread scaling.
+"""Cost per particle-step over N, and thread scaling.
 
 Beds: the N lowest particles of the settled 20,000-particle bed of ``siloflow bench`` for
 N ≤ 20,000; for larger N, copies of that bed side by side on one plate (pitch 2 R_c + 2 r_b,
 no cylinder), timed during their first steps, while they are still dense beds. The contact law,
 Δt and skin are the benchmark's (siloflow.bench).
 
-    python benchmarks/scaling.py [--sizes 1000 10000 100000 1000000] [--threads 2 1] [--steps 500]
+    python benchmarks/scaling.py [--sizes 10000 20000 50000 100000] [--threads 1 2] [--steps 500] [--repeats 3]
 
-Prints ns per particle-step, PSPS, contacts and memory per particle, and writes
+The thread counts alternate (``--repeats`` times, each a fresh engine) so that a drift of the
+host's speed hits all alike. Prints ns per particle-step, PSPS, contacts and memory per
+particle, then per N the median PSPS of each count and its ratio to the first count; writes
 benchmarks/results/scaling.json and scaling.png.
 """
 
@@ -46,8 +48,10 @@ def plot(rows, threads, path):
     fig = Figure(figsize=(5.5, 3.8))
     ax = fig.add_subplot()
     for t in threads:
-        sel = [r for r in rows if r["threads"] == t]
-        ax.semilogx([r["n"] for r in sel], [r["ns_per_particle_step"] for r in sel], "o-", label=f"{t} thread(s)")
+        sizes = sorted({r["n"] for r in rows})
+        cost = [np.median([r["ns_per_particle_step"] for r in rows if r["threads"] == t and r["n"] == n])
+                for n in sizes]
+        ax.semilogx(sizes, cost, "o-", label=f"{t} thread(s)")
     ax.set_xlabel("particles N")
     ax.set_ylabel("wall time per particle-step (ns)")
     ax.set_ylim(bottom=0)
@@ -60,15 +64,16 @@ def plot(rows, threads, path):
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--sizes", type=int, nargs="+", default=[1_000, 10_000, 100_000, 1_000_000])
-    parser.add_argument("--threads", type=int, nargs="+", default=[2, 1])
+    parser.add_argument("--sizes", type=int, nargs="+", default=[10_000, 20_000, 50_000, 100_000])
+    parser.add_argument("--threads", type=int, nargs="+", default=[1, 2])
     parser.add_argument("--steps", type=int, default=500)
+    parser.add_argument("--repeats", type=int, default=1)
     args = parser.parse_args(argv)
     problem = BenchProblem.standard()
     rows = []
     for n in args.sizes:
         pos, radii, walls = bed(n, problem)
-        for threads in args.threads:
+        for threads in [t for _ in range(args.repeats) for t in args.threads]:
             engine = problem.engine(Bed(pos, radii), threads, walls)
             engine.step(10)
             psps, wall, rebuilds, _ = time_steps(engine, args.steps, chunk=args.steps)
@@ -82,6 +87,12 @@ def main(argv=None):
                   f"engine={row['engine_bytes_per_particle']:.0f} B/particle  rebuilds={rebuilds}  "
                   f"peak RSS={row['peak_rss_mib']:.0f} MiB", flush=True)
             del engine
+    for n in args.sizes:
+        median = {t: float(np.median([r["psps"] for r in rows if r["n"] == n and r["threads"] == t]))
+                  for t in args.threads}
+        first = args.threads[0]
+        print(f"N={n:>9,}  median PSPS " + "  ".join(
+            f"{t} thread(s) {median[t]:.3g} ({median[t] / median[first]:.2f}x)" for t in args.threads), flush=True)
     RESULTS.mkdir(exist_ok=True)
     (RESULTS / "scaling.json").write_text(json.dumps(rows, indent=1))
     plot(rows, args.threads, RESULTS / "scaling.png")

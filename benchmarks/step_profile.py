@@ -2,7 +2,8 @@
 
 The engine's compiled driver (``cpu.advance``) runs kick-drift, the neighbour-list rebuild when
 due, and the force evaluation in one call; here the same kernels are called from Python, one
-step at a time, each timed (a few microseconds of Python per call: negligible next to a step).
+step at a time, each timed (a few microseconds of Python per call: negligible next to a step), each kernel its own
+parallel region (the driver runs the steps between two rebuilds in one).
 
     python benchmarks/step_profile.py [--size 20000] [--phase discharge] [--threads 2] [--steps 400]
 
@@ -17,6 +18,7 @@ import time
 
 import numba
 
+from siloflow._threading import BARRIER_SPIN
 from siloflow.bench import BenchProblem, benchmark_beds
 from siloflow.engine import cpu
 
@@ -49,13 +51,13 @@ def main(argv=None):
             start = clock()
         n = backend.n
         t0 = clock()
-        max_disp2, below, _ = cpu.kick_drift(st, p, n, 2 if step > -WARM_UP else 1)
+        max_disp2, below, _ = cpu.kick_drift(st, p, n, 2 if step > -WARM_UP else 1, workers)
         t1 = clock()
         if max_disp2 > skin2:
             cpu.rebuild(st, p, n)
             rebuilds += 1
         t2 = clock()
-        cpu.compute_forces(st, p, n, True, workers, False)
+        cpu.compute_forces(st, p, n, True, workers, backend._sync, BARRIER_SPIN, False)
         t3 = clock()
         spent["kick_drift"] += t1 - t0
         spent["rebuild"] += t2 - t1
@@ -70,7 +72,7 @@ def main(argv=None):
             st = backend.arrays  # (a new tuple if the rows grew)
             spent["removal"] += clock() - t5
     t4 = clock()
-    cpu.half_kick(st, p, backend.n)
+    cpu.half_kick(st, p, backend.n, workers)
     spent["half_kick"] = clock() - t4
     total = clock() - start
     samples = (args.steps + 49) // 50

@@ -7,7 +7,8 @@ kernels come from Numba's cache), then times ``--steps`` steps. It reports parti
 second, resident memory before and after the timed steps, and the seconds from its last line of
 output to the end of the process (a layer that spins in its finalisation shows here). Each case
 runs once alone and once next to one CPU-bound process (a pure-Python loop) started just before
-it. "omp-spin" is OpenMP with libgomp's own wait policy instead of siloflow's passive one. The
+it. "omp-spin" is OpenMP with libgomp's own spin count (300,000 polls, for libgomp and the engine's
+barrier) instead of siloflow's bound of a few thousand. The
 row "default" is what ``import siloflow`` chooses by itself: no layer and no thread count given.
 
     python benchmarks/threading_layers.py                              # N = 2,000 and 20,000, every layer
@@ -31,8 +32,8 @@ from pathlib import Path
 
 RESULTS = Path(__file__).parent / "results"
 LAYERS = ("tbb", "omp", "workqueue")
-# "omp-spin": OpenMP with libgomp's own wait policy (GOMP_SPINCOUNT=300000 is its default when
-# OMP_WAIT_POLICY is not set), instead of siloflow's passive one
+# "omp-spin": OpenMP with libgomp's own spin count (GOMP_SPINCOUNT=300000 is its default when
+# OMP_WAIT_POLICY is not set; the engine's barrier follows it), instead of siloflow's bounded one
 VARIANTS = {"omp-spin": ("omp", {"GOMP_SPINCOUNT": "300000"})}
 CHILD_TIMEOUT = 900.0  # s: a collapsed case is reported as such, not waited for forever
 

@@ -85,11 +85,12 @@ def test_discharging_bed_is_the_settled_bed_flowing(bed, flow):
 
 
 def test_rows_count_particle_steps_and_what_left(bed, flow, cache):
-    rows = bench.run_bench([N], steps=60, repeats=2, cache=cache, threads=1)
+    rows = bench.run_bench([N], steps=60, repeats=2, cache=cache, threads=[1], tuned=False)
     assert [(r["phase"], r["repeat"]) for r in rows] == [("settled bed", 0), ("discharge", 0),
                                                           ("settled bed", 1), ("discharge", 1)]
     for r in rows:
         assert r["code"] == "siloflow" and r["steps"] == 60 and r["workers"] == 1
+        assert r["threads"] == 1 and r["thread_steps"] == {1: 60}
         assert r["n"] == (N if r["phase"] == "settled bed" else flow.n)
         # each call's particles count as the mean of its start and end: between the particles
         # at the end and at the start (equal to their mean only if none left, or all in one call)
@@ -108,7 +109,7 @@ def test_rows_count_particle_steps_and_what_left(bed, flow, cache):
     assert bench.ratios(rows) == []  # no peer, no ratio
     fake = [dict(r, code="liggghts", psps=r["psps"] / 2) for r in rows] + rows
     for ratio in bench.ratios(fake):
-        assert ratio["peer"] == "liggghts" and ratio["ratio"] == pytest.approx(2.0)
+        assert ratio["peer"] == "liggghts" and ratio["ratios"] == {"siloflow 1t": pytest.approx(2.0)}
 
 
 def test_plate_mesh_covers_the_plate_but_the_hole():
@@ -199,15 +200,29 @@ def test_liggghts_runs_the_same_motion(bed, flow, cache, tmp_path):
         # removes a particle past the outlet at its next neighbour build, and its orifice is a 96-gon)
         assert theirs["kinetic_energy"] == pytest.approx(ours["kinetic_energy"], rel=0.02)
     (ratio_bed, ratio_discharge) = bench.ratios(rows)
-    assert ratio_bed["peer"] == "liggghts" and ratio_bed["ratio"] > 0
+    assert ratio_bed["peer"] == "liggghts" and ratio_bed["ratios"]["siloflow"] > 0
+
+
+def test_tuned_and_fixed_thread_counts_alternate_and_are_compared(bed, flow, cache):
+    rows = bench.run_bench([N], steps=40, cache=cache, threads=[1, 2], phases=["settled bed"])
+    assert [(bench.variant(r), r["threads"]) for r in rows] == [("siloflow", None), ("siloflow 1t", 1),
+                                                                  ("siloflow 2t", 2)]
+    tuned = rows[0]
+    assert sum(tuned["thread_steps"].values()) == 40 and set(tuned["thread_steps"]) <= {1, 2}
+    (summary,) = bench.ratios(rows)
+    assert summary["peer"] is None and summary["ratios"] == {}
+    assert summary["speedups"]["siloflow 1t"] == 1.0
+    assert summary["speedups"]["siloflow 2t"] == pytest.approx(rows[2]["psps"] / rows[1]["psps"])
 
 
 def test_cli_bench_json_and_errors(cache, capsys, monkeypatch):
     failing = shutil.which("false")  # a "LIGGGHTS" that exits with status 1 and writes no log
     monkeypatch.setenv("SILOFLOW_CACHE", str(cache))
-    assert cli.main(["bench", "--sizes", str(N), "--steps", "30", "--json"]) == 0
+    assert cli.main(["bench", "--sizes", str(N), "--steps", "30", "--json", "--threads", "1"]) == 0
     lines = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
-    assert [r["phase"] for r in lines] == list(bench.PHASES)
+    rows = [r for r in lines if r.get("kind") != "ratio"]
+    assert [(r["phase"], r["threads"]) for r in rows] == [(phase, t) for t in (None, 1) for phase in bench.PHASES]
+    assert [r["phase"] for r in lines if r.get("kind") == "ratio"] == list(bench.PHASES)
     monkeypatch.setattr(peer.shutil, "which", lambda name: None)
     assert cli.main(["bench", "--sizes", str(N), "--steps", "30", "--peer", "liggghts"]) == 0
     captured = capsys.readouterr()
@@ -220,6 +235,8 @@ def test_cli_bench_json_and_errors(cache, capsys, monkeypatch):
         assert message in line
     assert cli.main(["bench", "--sizes", str(N), "--steps", "0"]) == 2
     assert "steps = 0 must be a positive integer" in capsys.readouterr().err
+    assert cli.main(["bench", "--sizes", str(N), "--threads", "1,0"]) == 2
+    assert "--threads 0: must be a whole number" in capsys.readouterr().err
     monkeypatch.setattr(peer, "find_liggghts", lambda: (failing, failing))
     assert cli.main(["bench", "--sizes", str(N), "--steps", "30", "--peer", "liggghts"]) == 2
     err = capsys.readouterr().err.strip().splitlines()

@@ -12,8 +12,8 @@ import pytest
 from test_engine import settling_silo
 
 import siloflow as sf
-from siloflow._threading import available_cores, cgroup_cpu_limit
-from siloflow.engine.tuning import MAX_EXPLOIT_SECONDS, ThreadTuner, candidate_counts
+from siloflow._threading import ENDLESS_SPIN, SPIN, available_cores, cgroup_cpu_limit, spin_from_environment
+from siloflow.engine.tuning import MAX_EXPLOIT_SECONDS, PASSES, ThreadTuner, candidate_counts
 
 
 def drive(tuner, rate, n, wall_seconds, chunk=1000, start=0.0):
@@ -74,6 +74,47 @@ def test_tuner_follows_a_change_of_conditions():
     assert tuner.best == 2
 
 
+def _two_threads_faster_with_bursts(hit):
+    """Rates of a 20,000-particle system (2 threads 7e6, 1 thread 4e6 particle-steps/s) in which
+    the segments on 2 threads for which hit(k) is true (k: 0 for the first 2-thread segment, its
+    warm-up, 1 for the next …) run 5 times slower (the hypervisor steals the core)."""
+    planned = {"k": -1, "segment": None}
+
+    def rate(threads, clock):
+        return {1: 4e6, 2: 7e6 / 5 if threads == 2 and hit(planned["k"]) else 7e6}[threads]
+
+    class Counting(ThreadTuner):  # numbers the segments on 2 threads as they start
+        def plan(self, n):
+            if self._segment is None:
+                out = super().plan(n)
+                if self._segment.threads == 2:
+                    planned["k"] += 1
+                return out
+            return super().plan(n)
+
+    return Counting(2), rate
+
+
+def test_a_steal_burst_during_one_trial_does_not_decide():
+    """The first counted trial on 2 threads (segment 1, after its warm-up) is slowed 5 times: the
+    fastest of the round's three trials decides, so the tuner stays on 2 threads."""
+    tuner, rate = _two_threads_faster_with_bursts(lambda k: k == 1)
+    by_threads, steps = drive(tuner, rate, 20000, 2.0, chunk=1)
+    assert tuner.best == 2 and not tuner._round  # the first round is over and kept 2
+    by_threads, steps = drive(tuner, rate, 20000, 60.0, chunk=100, start=2.0)
+    assert tuner.best == 2 and by_threads[2] / steps > 0.95
+
+
+def test_an_unlucky_round_is_not_final():
+    """Every 2-thread trial of the first round is slowed 5 times: the tuner moves to 1 thread, and
+    the next round, EXPLOIT_SECONDS later, moves it back."""
+    tuner, rate = _two_threads_faster_with_bursts(lambda k: k <= PASSES)
+    drive(tuner, rate, 20000, 2.0, chunk=1)
+    assert tuner.best == 1
+    by_threads, steps = drive(tuner, rate, 20000, 60.0, chunk=100, start=2.0)
+    assert tuner.best == 2 and by_threads[2] / steps > 0.9
+
+
 def test_tuner_keeps_all_cores_when_there_is_no_clear_winner():
     tuner = ThreadTuner(2)
     by_threads, steps = drive(tuner, lambda t, s: 5e6 if t == 2 else 5.1e6, 2000, 200.0)
@@ -105,13 +146,14 @@ def _info_in_fresh_process(**env):
              if k not in ("NUMBA_THREADING_LAYER", "NUMBA_THREADING_LAYER_PRIORITY", "OMP_WAIT_POLICY",
                           "GOMP_SPINCOUNT")}
     code = ("import json, os, siloflow; "
-            "print(json.dumps(dict(siloflow.threading_info(), env=os.environ.get('OMP_WAIT_POLICY'))))")
+            "print(json.dumps(dict(siloflow.threading_info(), env=os.environ.get('OMP_WAIT_POLICY'), "
+            "spin_env=os.environ.get('GOMP_SPINCOUNT'))))")
     out = subprocess.run([sys.executable, "-c", code], env={**clean, **env}, capture_output=True, text=True,
                          timeout=120, check=True)
     return json.loads(out.stdout.splitlines()[-1])
 
 
-def test_default_layer_is_openmp_with_a_passive_wait_and_leaves_the_environment_alone():
+def test_default_layer_is_openmp_with_a_bounded_spin_and_leaves_the_environment_alone():
     try:
         from numba.np.ufunc import omppool  # noqa: F401
     except ImportError:
@@ -121,8 +163,9 @@ def test_default_layer_is_openmp_with_a_passive_wait_and_leaves_the_environment_
     info = _info_in_fresh_process()
     assert info["layer"] == expected
     if expected == "omp":
-        assert info["wait_policy"] == "passive"
-    assert info["env"] is None  # children of the process do not inherit the setting
+        assert info["wait_policy"] == f"passive after {SPIN} polls"
+    assert info["barrier_spin"] == SPIN
+    assert info["env"] is None and info["spin_env"] is None  # children of the process do not inherit them
     assert info["cores"] == available_cores()
 
 
@@ -130,8 +173,20 @@ def test_the_users_layer_and_wait_policy_win():
     info = _info_in_fresh_process(NUMBA_THREADING_LAYER="workqueue")
     assert info["layer"] == "workqueue"
     info = _info_in_fresh_process(OMP_WAIT_POLICY="active")
+    assert info["barrier_spin"] == ENDLESS_SPIN
     if info["layer"] == "omp":
         assert info["wait_policy"] == "OMP_WAIT_POLICY=active" and info["env"] == "active"
+    info = _info_in_fresh_process(GOMP_SPINCOUNT="10k")
+    assert info["barrier_spin"] == 10_000 and info["spin_env"] == "10k"
+
+
+def test_barrier_spin_follows_the_users_wait():
+    assert spin_from_environment({}) == SPIN
+    assert spin_from_environment({"OMP_WAIT_POLICY": "passive"}) == 0
+    assert spin_from_environment({"OMP_WAIT_POLICY": "ACTIVE"}) == ENDLESS_SPIN
+    assert spin_from_environment({"OMP_WAIT_POLICY": "passive", "GOMP_SPINCOUNT": "300"}) == 300
+    assert spin_from_environment({"GOMP_SPINCOUNT": "2M"}) == 2_000_000
+    assert spin_from_environment({"GOMP_SPINCOUNT": "infinite"}) == ENDLESS_SPIN
 
 
 def test_cgroup_cpu_quota(tmp_path):

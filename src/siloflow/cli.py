@@ -350,15 +350,37 @@ def _sizes(value: str) -> list[int]:
 
 # (heading, row key, format, width) of the bench table
 BENCH_COLUMNS = (("N", "n", "{:,}", 9), ("phase", "phase", "{}", 12), ("code", "code", "{}", 12),
-                 ("cores", "workers", "{}", 5), ("PSPS", "psps", "{:.3g}", 9), ("wall s", "wall_s", "{:.1f}", 7),
+                 ("threads", "threads", "{}", 14), ("PSPS", "psps", "{:.3g}", 9), ("wall s", "wall_s", "{:.1f}", 7),
                  ("steps", "steps", "{}", 6), ("rebuilds", "rebuilds", "{}", 8), ("left", "left", "{}", 5),
                  ("memory MiB", "memory_mib", "{:.0f}", 10), ("B/particle", "bytes_per_particle", "{:.0f}", 10))
 
 
+def _bench_threads(row: dict) -> str:
+    """The threads a row ran on: a fixed count, or the tuner's steps on each count ("auto 2:97%")."""
+    if row["code"] != "siloflow" or row.get("threads") is not None or row.get("device") == "gpu":
+        return str(row["workers"])
+    steps = sum(row["thread_steps"].values()) or 1
+    shares = sorted(row["thread_steps"].items(), key=lambda item: -item[1])
+    return "auto " + " ".join(f"{t}:{100 * k / steps:.0f}%" for t, k in shares)
+
+
 def _bench_line(row: dict) -> str:
+    from .bench.timing import variant
+
     row = dict(row, left=row["n"] - row["particles_end"], bytes_per_particle=row["memory_mib"] * 2**20 / row["n"],
-               code=row["code"] + ("-gpu" if row.get("device") == "gpu" else ""))
+               code=variant(row) + ("-gpu" if row.get("device") == "gpu" else ""), threads=_bench_threads(row))
     return "  ".join(fmt.format(row[key]).rjust(width) for _, key, fmt, width in BENCH_COLUMNS)
+
+
+def _bench_summary(r: dict) -> str:
+    """One size and phase: each variant's median PSPS, its ratio to the peer and to one thread."""
+    parts = []
+    for name, psps in r["psps"].items():
+        extra = [f"{r['ratios'][name]:.2f}× {r['peer']}"] if name in r["ratios"] else []
+        if name in r["speedups"] and name != "siloflow 1t":
+            extra.append(f"{r['speedups'][name]:.2f}× 1 thread")
+        parts.append(f"{name} {psps:.3g}" + (f" ({', '.join(extra)})" if extra else ""))
+    return f"N = {r['n']:,} {r['phase']}: " + "; ".join(parts) + " PSPS (medians)"
 
 
 def _cmd_bench(args) -> int:
@@ -381,11 +403,7 @@ def _cmd_bench(args) -> int:
     except liggghts.PeerFailed as failed:
         raise RunError(str(failed)) from None
     for r in ratios(rows):
-        if args.json:
-            print(json.dumps(r), flush=True)
-        else:
-            print(f"N = {r['n']:,} {r['phase']}: siloflow {r['siloflow_psps']:.3g} PSPS, {r['peer']} "
-                  f"{r['peer_psps']:.3g} PSPS, ratio {r['ratio']:.2f}", flush=True)
+        print(json.dumps(r) if args.json else _bench_summary(r), flush=True)
     return 0
 
 
@@ -416,6 +434,11 @@ def _finite(option: str):
 
 
 _threads = _count("--threads")
+
+
+def _thread_counts(value: str) -> list[int]:
+    """``1,2`` → [1, 2] (each a whole number ≥ 1)."""
+    return [_threads(item.strip()) for item in value.split(",")]
 # Options whose value may start with "-" (argparse would take "-1rb" for an option).
 _SIGNED = ("--width", "--t-min", "--t-max", "--time", "--index", "--cutoff", "--timestep", "--cylinder-radius")
 
@@ -521,7 +544,9 @@ def parser() -> argparse.ArgumentParser:
                                          "(optionally side by side with LIGGGHTS)")
     bench.add_argument("--sizes", type=_sizes, default=[20_000, 100_000], help="particles, e.g. 20000,100k")
     bench.add_argument("--steps", type=int, default=2000, help="timed steps per phase (default 2000)")
-    bench.add_argument("--threads", type=_threads, help="siloflow's CPU threads (default: chosen while running)")
+    bench.add_argument("--threads", type=_thread_counts, default=[],
+                       help="also time siloflow on these fixed CPU thread counts, e.g. 1,2 (by default only "
+                            "the count its tuner chooses while running)")
     bench.add_argument("--device", choices=DEVICES, default="cpu", help="where siloflow runs (default cpu)")
     bench.add_argument("--peer", choices=["liggghts"], help="also run the same problem in this code")
     bench.add_argument("--ranks", type=_count("--ranks"), default=2, help="MPI ranks of the peer (default 2)")

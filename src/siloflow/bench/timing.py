@@ -41,7 +41,9 @@ def time_steps(engine: Engine, steps: int, chunk: int) -> tuple[float, float, in
 
 
 def run_siloflow(beds: dict[str, Bed], steps: int, threads: int | None = None, device: str = "cpu") -> list[dict]:
-    """Time ``steps`` steps from each phase's bed; one result row per phase (see :func:`run_bench`)."""
+    """Time ``steps`` steps from each phase's bed; one result row per phase (see :func:`run_bench`).
+    ``threads``: a fixed count, or None for the engine's tuner; the row's ``threads`` says which,
+    ``workers`` the count the engine ran on last and ``thread_steps`` the steps on each count."""
     problem = BenchProblem.standard()
     rows = []
     for phase, bed in beds.items():
@@ -49,21 +51,25 @@ def run_siloflow(beds: dict[str, Bed], steps: int, threads: int | None = None, d
         engine.step(10)  # compilation (from the on-disk cache after the first run) and the first rebuild
         n0 = engine.n
         contacts = 2 * len(engine.contacts().pairs) / n0
+        before = dict(engine.thread_steps)
         psps, wall, rebuilds, n_end = time_steps(engine, steps, chunk=max(steps // 10, 1))
+        timed = {t: k - before.get(t, 0) for t, k in engine.thread_steps.items() if k > before.get(t, 0)}
         rows.append(dict(code="siloflow", device=engine.device, phase=phase, n=bed.n, psps=psps, wall_s=wall,
                          steps=steps, rebuilds=rebuilds, particles=(n0 + n_end) / 2, particles_end=n_end,
-                         workers=engine.threads_used, contacts_per_particle=contacts,
+                         threads=threads, workers=engine.threads_used, thread_steps=timed,
+                         contacts_per_particle=contacts,
                          kinetic_energy=_kinetic(engine), memory_mib=engine.memory_bytes / 2**20,
                          peak_rss_mib=_peak_rss_mib()))
     return rows
 
 
-def run_bench(sizes=SIZES, steps: int = 2000, threads: int | None = None, peer: str | None = None,
+def run_bench(sizes=SIZES, steps: int = 2000, threads=(), peer: str | None = None,
               repeats: int = 1, phases=PHASES, cache: Path | None = None, workdir: Path | None = None,
-              ranks: int = 2, log=None, on_row=None, device: str = "cpu") -> list[dict]:
-    """Time siloflow (and the peer) on each size: per repeat, siloflow's phases, then the peer's
-    from the same beds, so that the two codes alternate. Returns every row (also passed to ``on_row``
-    as it is measured); :func:`ratios` sums them up.
+              ranks: int = 2, log=None, on_row=None, device: str = "cpu", tuned: bool = True) -> list[dict]:
+    """Time siloflow (and the peer) on each size: per repeat, siloflow's phases with the thread
+    count its tuner chooses (unless not ``tuned``) and with each fixed count of ``threads``, then
+    the peer's from the same beds, so that all of them alternate. Returns every row (also passed
+    to ``on_row`` as it is measured); :func:`ratios` sums them up.
 
     ``peer``: None or "liggghts" (:func:`siloflow.bench.liggghts.run_liggghts`, run in
     ``workdir``/liggghts-N with ``mpirun -np ranks``). Raises PeerMissing before any timing when
@@ -75,6 +81,9 @@ def run_bench(sizes=SIZES, steps: int = 2000, threads: int | None = None, peer: 
     bad = [p for p in phases if p not in PHASES]
     if bad:
         raise ValueError(f"bench: phase {bad[0]!r} is not one of {', '.join(PHASES)}")
+    variants = ([None] if tuned else []) + [int(t) for t in threads]
+    if not variants:
+        raise ValueError("bench: nothing to time (no fixed thread count and not tuned)")
     if peer not in (None, "liggghts"):
         raise ValueError(f"bench: peer {peer!r} is not known (liggghts)")
     device = resolve_device(device)
@@ -84,9 +93,9 @@ def run_bench(sizes=SIZES, steps: int = 2000, threads: int | None = None, peer: 
     with tempfile.TemporaryDirectory(prefix="siloflow-bench-") as scratch:
         base = Path(workdir) if workdir is not None else Path(scratch)
         for n in sizes:
-            beds = benchmark_beds(n, phases, cache, threads=threads, log=log, device=device)
+            beds = benchmark_beds(n, phases, cache, log=log, device=device)
             for repeat in range(repeats):
-                measured = run_siloflow(beds, steps, threads, device)
+                measured = [row for count in variants for row in run_siloflow(beds, steps, count, device)]
                 if peer:
                     measured += liggghts.run_liggghts(beds, steps, base / f"liggghts-{n}", ranks)
                 for row in measured:
@@ -97,18 +106,34 @@ def run_bench(sizes=SIZES, steps: int = 2000, threads: int | None = None, peer: 
     return rows
 
 
+def variant(row: dict) -> str:
+    """What a row timed: "siloflow" (its tuner's thread count), "siloflow 2t" (two fixed threads),
+    or the peer's name."""
+    if row["code"] != "siloflow" or row.get("threads") is None:
+        return row["code"]
+    return f"siloflow {row['threads']}t"
+
+
 def ratios(rows: list[dict]) -> list[dict]:
     """Per size (the N asked for; a discharge bed holds a few particles less) and phase: the
-    median PSPS of each code over the repeats and siloflow / peer."""
+    median PSPS of each variant (:func:`variant`) over the repeats, and the ratio of each
+    siloflow variant to the peer's (``ratios``) and to siloflow on one fixed thread
+    (``speedups``), where those were timed (nothing where nothing is compared). The ratios are of medians: with the codes
+    alternating, a drift of the host's speed hits all of them alike."""
     out = []
     for n in sorted({r["size"] for r in rows}):
         for phase in PHASES:
             sel = [r for r in rows if r["size"] == n and r["phase"] == phase]
-            median = {code: float(np.median([r["psps"] for r in sel if r["code"] == code]))
-                      for code in sorted({r["code"] for r in sel})}
-            peers = [c for c in median if c != "siloflow"]
-            if "siloflow" in median and peers:
-                out.append(dict(kind="ratio", n=n, phase=phase, siloflow_psps=median["siloflow"],
-                                peer=peers[0], peer_psps=median[peers[0]],
-                                ratio=median["siloflow"] / median[peers[0]]))
+            if not sel:
+                continue
+            median = {name: float(np.median([r["psps"] for r in sel if variant(r) == name]))
+                      for name in sorted({variant(r) for r in sel})}
+            ours = [name for name in median if name.startswith("siloflow")]
+            peers = [name for name in median if not name.startswith("siloflow")]
+            one = median.get("siloflow 1t")
+            if not (peers or (one and len(ours) > 1)):
+                continue
+            out.append(dict(kind="ratio", n=n, phase=phase, psps=median, peer=peers[0] if peers else None,
+                            ratios={name: median[name] / median[peers[0]] for name in ours} if peers else {},
+                            speedups={name: median[name] / one for name in ours} if one else {}))
     return out

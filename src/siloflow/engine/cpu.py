@@ -13,10 +13,10 @@ leap-frog, ω_{n+½} = ω_{n−½} + Δt T_n / I):
     v += ½Δt F/m, ω += ½Δt T/I
 
 Each pair is listed once, in the row of its lower particle id, evaluated once and applied to both
-particles (Newton's third law). Without atomics: the slots are sorted by cell, rows are processed
-in chunks of two cell layers, and chunks of one colour (every other chunk) never touch the same
-particle, so they run in parallel, one colour after the other. Every sum has a fixed order, so
-the result does not depend on the number of threads.
+particles (Newton's third law). Without atomics: the slots are sorted by cell, the rows are cut
+into chunks of consecutive cells, and chunks of one colour (every other chunk) never touch the
+same particle, so they run in parallel, one colour after the other (:func:`balance_chunks`).
+Every sum has a fixed order, so the result does not depend on the number of threads.
 
 The public kernels take the state and parameter tuples and hand plain arrays to parallel
 kernels (``_*_loop``): inside a parallel loop Numba reference-counts every array taken from a
@@ -31,10 +31,12 @@ import numba
 import numpy as np
 from numba import prange
 
+from .._threading import BARRIER_SPIN, available_cores
 from ..geometry.silo import compile_wall_clearance, compile_walls
 from ..physics.contact import compile_contact
 from ..physics.rotation import advance_quaternion as _advance_quaternion
 from .backend import DONE, NEIGHBOUR_OVERFLOW, NUMERICAL_FAULT, OUTLET
+from .barrier import barrier, sync_words
 from .state import Arrays, Params, grow_neighbours, memory_bytes, packed_slots
 
 # error_model="numpy": no zero-division checks (branches) in the hot loops; a division by zero
@@ -81,13 +83,15 @@ def _clear_slot(hist_partner, hist_xi, i, q):
     hist_xi[i, q, 2] = 0.0
 
 
-@_parallel
-def _kick_drift_loop(pos, vel, omega, quat, force, torque, pos_ref, species, mass, inv_mass, inv_inertia, n,
-                     half_kicks, dt, outlet_z, domain_r2, gx, gy, gz):
+@_jit
+def _kick_drift_share(lo, hi, pos, vel, omega, quat, force, torque, pos_ref, species, mass, inv_mass, inv_inertia,
+                      half_kicks, dt, outlet_z, domain_r2, gx, gy, gz):
+    """Kick-drift of slots lo … hi−1 (see :func:`kick_drift`); returns their (largest squared
+    displacement, centres below the outlet, faults)."""
     max_disp2 = 0.0
     below = 0
     faults = 0
-    for i in prange(n):
+    for i in range(lo, hi):
         s = species[i]
         a = 0.5 * dt * inv_mass[s]
         b = 0.5 * dt * inv_inertia[s]
@@ -125,25 +129,9 @@ def _kick_drift_loop(pos, vel, omega, quat, force, torque, pos_ref, species, mas
 
 
 @_jit
-def kick_drift(st, p, n, half_kicks):
-    """``half_kicks`` times v += ½Δt F/m and ω += ½Δt T/I, then drift x and q by Δt; the force and
-    torque are then reset to gravity and zero, ready for :func:`compute_forces` with ``reset=False``
-    (one pass over the particles fewer per step).
-
-    Two half kicks (the previous step's second and this step's first) are applied as two
-    additions, so a run split into several calls is bitwise the same as one long call.
-    Returns (largest squared displacement since the last build, number of centres below the outlet,
-    number of particles with a position or velocity that is not finite or a centre beyond
-    ``Params.domain_radius``).
-    """
-    return _kick_drift_loop(st.pos, st.vel, st.omega, st.quat, st.force, st.torque, st.pos_ref, st.species, p.mass,
-                            p.inv_mass, p.inv_inertia, n, half_kicks, p.dt, p.outlet_z, p.domain_radius ** 2, p.gx,
-                            p.gy, p.gz)
-
-
-@_parallel
-def _half_kick_loop(vel, omega, force, torque, species, inv_mass, inv_inertia, n, dt):
-    for i in prange(n):
+def _half_kick_share(lo, hi, vel, omega, force, torque, species, inv_mass, inv_inertia, dt):
+    """v += ½Δt F/m, ω += ½Δt T/I for slots lo … hi−1."""
+    for i in range(lo, hi):
         s = species[i]
         a = 0.5 * dt * inv_mass[s]
         b = 0.5 * dt * inv_inertia[s]
@@ -152,120 +140,190 @@ def _half_kick_loop(vel, omega, force, torque, species, inv_mass, inv_inertia, n
             omega[i, d] += b * torque[i, d]
 
 
-@_jit
-def half_kick(st, p, n):
-    """v += ½Δt F/m, ω += ½Δt T/I (the second half of a step)."""
-    _half_kick_loop(st.vel, st.omega, st.force, st.torque, st.species, p.inv_mass, p.inv_inertia, n, p.dt)
+@_inline
+def _chunks_of(worker, workers, layers):
+    """The chunk pairs kk … end−1 of ``worker`` (chunks 2kk and 2kk + 1, one of each colour)."""
+    per_colour = layers[2]
+    return worker * per_colour // workers, (worker + 1) * per_colour // workers
+
+
+@_inline
+def _share(worker, workers, chunk_start, layers):
+    """The slots lo … hi−1 of ``worker`` in the kick-drift and the half kick: those of its chunks,
+    so that each thread steps the particles whose forces it sums."""
+    first, end = _chunks_of(worker, workers, layers)
+    return chunk_start[2 * first], chunk_start[2 * end]
 
 
 @_parallel
-def _forces_loop(pos, vel, omega, species, force, torque, nbr, nbr_count, hist_xi, wall_xi, wall_near, cell_start,
-                 layers, radius, mass, model, pair_law, wall_law, walls, wall_ids, gx, gy, gz, spring_dt, clamp, n,
-                 update_history, reset, workers):
-    cells_per_layer = layers[0]
-    n_layers = layers[1]
-    if reset:
-        for i in prange(n):
-            _reset_force(force, torque, i, mass[species[i]], gx, gy, gz)
-    # Chunks of two cell layers. A row's partners lie at most one layer away, so chunks of one
-    # colour (every other chunk) never write the same particle: they run in parallel, the two
-    # colours one after the other. The order of every sum is fixed by the slots alone.
-    n_chunks = (n_layers + 1) // 2
-    # Chunks differ in size (a bed below empty layers): deal them out round-robin, one worker
-    # per thread, so that every thread gets its share of the bed.
-    for colour in range(2):
-        n_colour = (n_chunks - colour + 1) // 2
-        for worker in prange(workers):
-            for kk in range(worker, n_colour, workers):
-                k = 2 * kk + colour
-                first = cell_start[2 * k * cells_per_layer]
-                last = cell_start[min(2 * k + 2, n_layers) * cells_per_layer]
-                for i in range(first, last):
-                    si = species[i]
-                    ri = radius[si]
-                    x0 = pos[i, 0]
-                    x1 = pos[i, 1]
-                    x2 = pos[i, 2]
-                    vi0 = vel[i, 0]
-                    vi1 = vel[i, 1]
-                    vi2 = vel[i, 2]
-                    wi0 = omega[i, 0]
-                    wi1 = omega[i, 1]
-                    wi2 = omega[i, 2]
-                    fx = 0.0
-                    fy = 0.0
-                    fz = 0.0
-                    tx = 0.0
-                    ty = 0.0
-                    tz = 0.0
-                    # History slot q belongs to neighbour q (align_history): no search.
-                    for q in range(nbr_count[i]):
-                        j = nbr[i, q]
-                        sj = species[j]
-                        rj = radius[sj]
-                        rs = ri + rj
-                        dx = x0 - pos[j, 0]
-                        dy = x1 - pos[j, 1]
-                        dz = x2 - pos[j, 2]
-                        d2 = dx * dx + dy * dy + dz * dz
-                        if d2 >= rs * rs:
-                            if update_history:  # an open contact loses its spring
-                                hist_xi[i, q, 0] = 0.0
-                                hist_xi[i, q, 1] = 0.0
-                                hist_xi[i, q, 2] = 0.0
-                            continue
-                        overlap, nx, ny, nz, ax, ay, az, f = pair_contact(
-                            model, pair_law[si, sj], dx, dy, dz, d2, ri, rj, vi0, vi1, vi2, wi0, wi1, wi2,
-                            vel[j, 0], vel[j, 1], vel[j, 2], omega[j, 0], omega[j, 1], omega[j, 2],
-                            hist_xi[i, q, 0], hist_xi[i, q, 1], hist_xi[i, q, 2], spring_dt, clamp)
-                        fx, fy, fz, tx, ty, tz = _add_contact(fx, fy, fz, tx, ty, tz, ax, ay, az, f)
-                        # Newton's third law; j's own lever arm a_j = (r_j − δ/2) n, torque a_j × (−F_t).
-                        arm = rj - 0.5 * overlap
-                        t = _torque(arm * nx, arm * ny, arm * nz, f)
-                        force[j, 0] -= f[0]
-                        force[j, 1] -= f[1]
-                        force[j, 2] -= f[2]
-                        torque[j, 0] -= t[0]
-                        torque[j, 1] -= t[1]
-                        torque[j, 2] -= t[2]
-                        if update_history:
-                            hist_xi[i, q, 0] = f[6]
-                            hist_xi[i, q, 1] = f[7]
-                            hist_xi[i, q, 2] = f[8]
-
-                    # Walls: one spring slot per wall, 0 when not touching; only the walls this
-                    # particle can reach before the next build (their springs are 0 otherwise).
-                    # len(wall_ids) is known when compiling: the loop is unrolled and each wall's
-                    # dispatch folded (a count read at run time cost the flat silo 6 % of its speed)
-                    near = wall_near[i]
-                    for wall in range(len(wall_ids)):
-                        if not near & (1 << wall):
-                            continue
-                        overlap, nx, ny, nz = wall_geometry(wall, x0, x1, x2, ri, walls)
-                        if overlap > 0.0:
-                            ax, ay, az, f = wall_contact(model, wall_law[wall, si], overlap, nx, ny, nz, ri, vi0,
-                                                         vi1, vi2, wi0, wi1, wi2, wall_xi[i, wall, 0],
-                                                         wall_xi[i, wall, 1], wall_xi[i, wall, 2], spring_dt, clamp)
-                            fx, fy, fz, tx, ty, tz = _add_contact(fx, fy, fz, tx, ty, tz, ax, ay, az, f)
-                            if update_history:
-                                wall_xi[i, wall, 0] = f[6]
-                                wall_xi[i, wall, 1] = f[7]
-                                wall_xi[i, wall, 2] = f[8]
-                        elif update_history:
-                            wall_xi[i, wall, 0] = 0.0
-                            wall_xi[i, wall, 1] = 0.0
-                            wall_xi[i, wall, 2] = 0.0
-
-                    force[i, 0] += fx
-                    force[i, 1] += fy
-                    force[i, 2] += fz
-                    torque[i, 0] += tx
-                    torque[i, 1] += ty
-                    torque[i, 2] += tz
+def _kick_drift_loop(pos, vel, omega, quat, force, torque, pos_ref, species, mass, inv_mass, inv_inertia, chunk_start,
+                     layers, half_kicks, dt, outlet_z, domain_r2, gx, gy, gz, workers):
+    max_disp2 = 0.0
+    below = 0
+    faults = 0
+    for worker in prange(workers):
+        lo, hi = _share(worker, workers, chunk_start, layers)
+        d2, b, f = _kick_drift_share(lo, hi, pos, vel, omega, quat, force, torque, pos_ref, species, mass, inv_mass,
+                                     inv_inertia, half_kicks, dt, outlet_z, domain_r2, gx, gy, gz)
+        max_disp2 = max(max_disp2, d2)
+        below += b
+        faults += f
+    return max_disp2, below, faults
 
 
 @_jit
-def compute_forces(st, p, n, update_history, workers, reset=True):
+def kick_drift(st, p, n, half_kicks, workers):
+    """``half_kicks`` times v += ½Δt F/m and ω += ½Δt T/I, then drift x and q by Δt; the force and
+    torque are then reset to gravity and zero, ready for :func:`compute_forces` with ``reset=False``
+    (one pass over the particles fewer per step).
+
+    Two half kicks (the previous step's second and this step's first) are applied as two
+    additions, so a run split into several calls is bitwise the same as one long call.
+    Returns (largest squared displacement since the last build, number of centres below the outlet,
+    number of particles with a position or velocity that is not finite or a centre beyond
+    ``Params.domain_radius``). (:func:`advance` runs the same inside its own parallel region.)
+    """
+    return _kick_drift_loop(st.pos, st.vel, st.omega, st.quat, st.force, st.torque, st.pos_ref, st.species, p.mass,
+                            p.inv_mass, p.inv_inertia, st.chunk_start, st.layers, half_kicks, p.dt, p.outlet_z,
+                            p.domain_radius ** 2, p.gx, p.gy, p.gz, workers)
+
+
+@_parallel
+def _half_kick_loop(vel, omega, force, torque, species, inv_mass, inv_inertia, chunk_start, layers, dt, workers):
+    for worker in prange(workers):
+        lo, hi = _share(worker, workers, chunk_start, layers)
+        _half_kick_share(lo, hi, vel, omega, force, torque, species, inv_mass, inv_inertia, dt)
+
+
+@_jit
+def half_kick(st, p, n, workers):
+    """v += ½Δt F/m, ω += ½Δt T/I (the second half of a step)."""
+    _half_kick_loop(st.vel, st.omega, st.force, st.torque, st.species, p.inv_mass, p.inv_inertia, st.chunk_start,
+                    st.layers, p.dt, workers)
+
+
+@_jit
+def _force_rows(first, last, pos, vel, omega, species, force, torque, nbr, nbr_count, hist_xi, wall_xi, wall_near,
+                radius, model, pair_law, wall_law, walls, wall_ids, spring_dt, clamp, update_history):
+    """The contact forces of rows first … last−1 added to both partners (see :func:`compute_forces`)."""
+    for i in range(first, last):
+        si = species[i]
+        ri = radius[si]
+        x0 = pos[i, 0]
+        x1 = pos[i, 1]
+        x2 = pos[i, 2]
+        vi0 = vel[i, 0]
+        vi1 = vel[i, 1]
+        vi2 = vel[i, 2]
+        wi0 = omega[i, 0]
+        wi1 = omega[i, 1]
+        wi2 = omega[i, 2]
+        fx = 0.0
+        fy = 0.0
+        fz = 0.0
+        tx = 0.0
+        ty = 0.0
+        tz = 0.0
+        # History slot q belongs to neighbour q (align_history): no search.
+        for q in range(nbr_count[i]):
+            j = nbr[i, q]
+            sj = species[j]
+            rj = radius[sj]
+            rs = ri + rj
+            dx = x0 - pos[j, 0]
+            dy = x1 - pos[j, 1]
+            dz = x2 - pos[j, 2]
+            d2 = dx * dx + dy * dy + dz * dz
+            if d2 >= rs * rs:
+                if update_history:  # an open contact loses its spring
+                    hist_xi[i, q, 0] = 0.0
+                    hist_xi[i, q, 1] = 0.0
+                    hist_xi[i, q, 2] = 0.0
+                continue
+            overlap, nx, ny, nz, ax, ay, az, f = pair_contact(
+                model, pair_law[si, sj], dx, dy, dz, d2, ri, rj, vi0, vi1, vi2, wi0, wi1, wi2,
+                vel[j, 0], vel[j, 1], vel[j, 2], omega[j, 0], omega[j, 1], omega[j, 2],
+                hist_xi[i, q, 0], hist_xi[i, q, 1], hist_xi[i, q, 2], spring_dt, clamp)
+            fx, fy, fz, tx, ty, tz = _add_contact(fx, fy, fz, tx, ty, tz, ax, ay, az, f)
+            # Newton's third law; j's own lever arm a_j = (r_j − δ/2) n, torque a_j × (−F_t).
+            arm = rj - 0.5 * overlap
+            t = _torque(arm * nx, arm * ny, arm * nz, f)
+            force[j, 0] -= f[0]
+            force[j, 1] -= f[1]
+            force[j, 2] -= f[2]
+            torque[j, 0] -= t[0]
+            torque[j, 1] -= t[1]
+            torque[j, 2] -= t[2]
+            if update_history:
+                hist_xi[i, q, 0] = f[6]
+                hist_xi[i, q, 1] = f[7]
+                hist_xi[i, q, 2] = f[8]
+
+        # Walls: one spring slot per wall, 0 when not touching; only the walls this particle can
+        # reach before the next build (their springs are 0 otherwise). len(wall_ids) is known when
+        # compiling: the loop is unrolled and each wall's dispatch folded (a count read at run
+        # time cost the flat silo 6 % of its speed)
+        near = wall_near[i]
+        for wall in range(len(wall_ids)):
+            if not near & (1 << wall):
+                continue
+            overlap, nx, ny, nz = wall_geometry(wall, x0, x1, x2, ri, walls)
+            if overlap > 0.0:
+                ax, ay, az, f = wall_contact(model, wall_law[wall, si], overlap, nx, ny, nz, ri, vi0, vi1, vi2, wi0,
+                                             wi1, wi2, wall_xi[i, wall, 0], wall_xi[i, wall, 1], wall_xi[i, wall, 2],
+                                             spring_dt, clamp)
+                fx, fy, fz, tx, ty, tz = _add_contact(fx, fy, fz, tx, ty, tz, ax, ay, az, f)
+                if update_history:
+                    wall_xi[i, wall, 0] = f[6]
+                    wall_xi[i, wall, 1] = f[7]
+                    wall_xi[i, wall, 2] = f[8]
+            elif update_history:
+                wall_xi[i, wall, 0] = 0.0
+                wall_xi[i, wall, 1] = 0.0
+                wall_xi[i, wall, 2] = 0.0
+
+        force[i, 0] += fx
+        force[i, 1] += fy
+        force[i, 2] += fz
+        torque[i, 0] += tx
+        torque[i, 1] += ty
+        torque[i, 2] += tz
+
+
+@_jit
+def _colour_share(worker, workers, colour, pos, vel, omega, species, force, torque, nbr, nbr_count, hist_xi, wall_xi,
+                  wall_near, chunk_start, layers, radius, model, pair_law, wall_law, walls, wall_ids, spring_dt, clamp,
+                  update_history):
+    """The rows of ``worker``'s chunks of one colour (the workers take their chunks at once, the
+    two colours one after the other with a barrier between: :func:`balance_chunks`)."""
+    first, end = _chunks_of(worker, workers, layers)
+    for kk in range(first, end):
+        k = 2 * kk + colour
+        _force_rows(chunk_start[k], chunk_start[k + 1], pos, vel, omega, species, force, torque, nbr, nbr_count,
+                    hist_xi, wall_xi, wall_near, radius, model, pair_law, wall_law, walls, wall_ids, spring_dt, clamp,
+                    update_history)
+
+
+@_parallel
+def _forces_loop(pos, vel, omega, species, force, torque, nbr, nbr_count, hist_xi, wall_xi, wall_near, chunk_start,
+                 layers, radius, mass, model, pair_law, wall_law, walls, wall_ids, gx, gy, gz, spring_dt, clamp,
+                 update_history, reset, workers, sync, spin):
+    for worker in prange(workers):
+        if reset:
+            lo, hi = _share(worker, workers, chunk_start, layers)
+            for i in range(lo, hi):
+                _reset_force(force, torque, i, mass[species[i]], gx, gy, gz)
+            barrier(sync, workers, spin)
+        for colour in range(2):
+            _colour_share(worker, workers, colour, pos, vel, omega, species, force, torque, nbr, nbr_count, hist_xi,
+                          wall_xi, wall_near, chunk_start, layers, radius, model, pair_law, wall_law, walls, wall_ids,
+                          spring_dt, clamp, update_history)
+            if colour == 0:
+                barrier(sync, workers, spin)
+
+
+@_jit
+def compute_forces(st, p, n, update_history, workers, sync, spin, reset=True):
     """Total force and torque on every particle from its contacts, walls and gravity (``reset=False``:
     the sums start from the force and torque in place, as :func:`kick_drift` leaves them).
 
@@ -273,13 +331,15 @@ def compute_forces(st, p, n, update_history, workers, reset=True):
     With ``update_history`` the tangential springs are advanced by Δt and stored in place
     (the history row must be aligned with the neighbour row, see :func:`align_history`);
     contacts that opened lose their spring. ``workers``: the number of Numba threads (passed in:
-    reading it inside a compiled function would keep the function out of the on-disk cache).
+    reading it inside a compiled function would keep the function out of the on-disk cache);
+    ``sync`` and ``spin``: the state and the bound of the barrier between the colours
+    (:mod:`siloflow.engine.barrier`).
     """
     spring_dt = p.dt if update_history else 0.0
     _forces_loop(st.pos, st.vel, st.omega, st.species, st.force, st.torque, st.nbr, st.nbr_count, st.hist_xi,
-                 st.wall_xi, st.wall_near, st.cell_start, st.layers, p.radius, p.mass, p.model, p.pair_law,
-                 p.wall_law, p.walls, p.wall_ids, p.gx, p.gy, p.gz, spring_dt, p.clamp_normal, n, update_history,
-                 reset, workers)
+                 st.wall_xi, st.wall_near, st.chunk_start, st.layers, p.radius, p.mass, p.model, p.pair_law,
+                 p.wall_law, p.walls, p.wall_ids, p.gx, p.gy, p.gz, spring_dt, p.clamp_normal, update_history,
+                 reset, workers, sync, spin)
 
 
 @_parallel
@@ -492,6 +552,48 @@ def _neighbour_loop(pos, species, ids, cell_of, start, nbr, nbr_count, pos_ref, 
 
 
 @_jit
+def balance_chunks(st, n, nx, ny, n_cells):
+    """Cut the slots (sorted by cell, x fastest, then y, then z) into the force loop's chunks:
+    2K runs of consecutive cells, chunk k of colour k mod 2, each holding about the same work
+    (1 + neighbour slots per row, summed over its rows), with K chunks of each colour.
+
+    A row's partners lie in the cells at most D = nx·ny + nx + 1 indices away, so two chunks of
+    one colour write no particle in common when the chunk between them spans at least 2D cells:
+    K is the largest power of two up to MAX_CHUNKS for which every inner chunk can. A worker
+    takes a run of consecutive chunk pairs (``_chunks_of``). The cuts depend on the state alone,
+    never on the thread count, and so do the sums.
+    """
+    chunk_start = st.chunk_start
+    wide = 2 * (nx * ny + nx + 1)  # the least width of an inner chunk, in cells
+    per_colour = 1
+    while 2 * per_colour <= (chunk_start.shape[0] - 1) // 2 and (4 * per_colour - 2) * wide <= n_cells:
+        per_colour *= 2
+    chunks = 2 * per_colour
+    total = n
+    for i in range(n):
+        total += st.nbr_count[i]
+    # the first cell at which the work before it reaches k/chunks of the total, k = 1 … chunks−1,
+    # moved up or down where needed for the inner chunks' width
+    start = st.cell_start
+    cut = 1
+    work = 0
+    lowest = 0
+    for c in range(n_cells + 1):
+        while cut < chunks and (work * chunks >= cut * total or c == n_cells):
+            highest = n_cells - (chunks - 1 - cut) * wide
+            cell = min(max(c, lowest), highest)
+            chunk_start[cut] = start[cell]
+            lowest = cell + wide
+            cut += 1
+        if c < n_cells:
+            for i in range(start[c], start[c + 1]):
+                work += 1 + st.nbr_count[i]
+    chunk_start[0] = 0
+    chunk_start[chunks] = start[n_cells]
+    st.layers[2] = per_colour
+
+
+@_jit
 def rebuild(st, p, n, drop=False):
     """Sort the particles by cell and rebuild the neighbour list.
 
@@ -545,37 +647,106 @@ def rebuild(st, p, n, drop=False):
     most = _neighbour_loop(st.pos, st.species, st.ids, st.cell_of, start, st.nbr, st.nbr_count, st.pos_ref,
                            p.radius, p.skin, live, nx, ny, nz)
     find_walls_in_reach(st, p, live, p.skin)
+    balance_chunks(st, live, nx, ny, n_cells)
     if most <= st.nbr.shape[1]:  # an incomplete list would drop springs: the caller grows it first
         align_history(st, live)
     return most
 
 
+_REBUILD_DUE = -1  # (inside advance only) a step's drift is done and the list must be rebuilt first
+_STATUS, _STEPS, _BELOW = 0, 1, 2  # what the team region leaves in its result array
+
+
 @_jit
-def advance(st, p, n, n_steps, workers):
+def _worker_steps(worker, workers, sync, spin, partial, result, pos, vel, omega, quat, force, torque, pos_ref,
+                  species, nbr, nbr_count, hist_xi, wall_xi, wall_near, chunk_start, layers, radius, mass, inv_mass,
+                  inv_inertia, model, pair_law, wall_law, walls, wall_ids, gx, gy, gz, dt, clamp, outlet_z, domain_r2,
+                  skin2, n_steps, below_drifted):
+    """One worker's part of up to ``n_steps`` steps (see :func:`advance`); three barriers per step:
+    after the kick-drift (every worker then reads every worker's displacement, outlet and fault
+    counts from ``partial`` and takes the same decision) and after each colour of the forces."""
+    lo, hi = _share(worker, workers, chunk_start, layers)
+    below = below_drifted
+    for step in range(n_steps):
+        if step > 0 or below_drifted < 0:
+            d2, b, f = _kick_drift_share(lo, hi, pos, vel, omega, quat, force, torque, pos_ref, species, mass,
+                                         inv_mass, inv_inertia, 1 if step == 0 else 2, dt, outlet_z, domain_r2, gx, gy,
+                                         gz)
+            partial[worker, 0] = d2
+            partial[worker, 1] = b
+            partial[worker, 2] = f
+            barrier(sync, workers, spin)
+            max_disp2 = 0.0
+            below = 0
+            faults = 0
+            for other in range(workers):
+                max_disp2 = max(max_disp2, partial[other, 0])
+                below += int(partial[other, 1])
+                faults += int(partial[other, 2])
+            if faults > 0 or max_disp2 > skin2:
+                if worker == 0:
+                    result[_STATUS] = NUMERICAL_FAULT if faults > 0 else _REBUILD_DUE
+                    result[_STEPS] = step
+                    result[_BELOW] = below
+                return
+        for colour in range(2):
+            _colour_share(worker, workers, colour, pos, vel, omega, species, force, torque, nbr, nbr_count, hist_xi,
+                          wall_xi, wall_near, chunk_start, layers, radius, model, pair_law, wall_law, walls, wall_ids,
+                          dt, clamp, True)
+            barrier(sync, workers, spin)
+        if below > 0 or step == n_steps - 1:
+            _half_kick_share(lo, hi, vel, omega, force, torque, species, inv_mass, inv_inertia, dt)
+            if worker == 0:
+                result[_STATUS] = OUTLET if below > 0 else DONE
+                result[_STEPS] = step + 1
+            return
+
+
+@_parallel
+def _steps_loop(pos, vel, omega, quat, force, torque, pos_ref, species, nbr, nbr_count, hist_xi, wall_xi, wall_near,
+                chunk_start, layers, radius, mass, inv_mass, inv_inertia, model, pair_law, wall_law, walls, wall_ids, gx,
+                gy, gz, dt, clamp, outlet_z, domain_r2, skin2, n_steps, below_drifted, workers, sync, spin, partial,
+                result):
+    for worker in prange(workers):  # one iteration per thread: the workers run at once
+        _worker_steps(worker, workers, sync, spin, partial, result, pos, vel, omega, quat, force, torque, pos_ref,
+                      species, nbr, nbr_count, hist_xi, wall_xi, wall_near, chunk_start, layers, radius, mass, inv_mass,
+                      inv_inertia, model, pair_law, wall_law, walls, wall_ids, gx, gy, gz, dt, clamp, outlet_z,
+                      domain_r2, skin2, n_steps, below_drifted)
+
+
+@_jit
+def advance(st, p, n, n_steps, workers, sync, spin):
     """Run up to ``n_steps`` time steps. Returns (status, steps completed, rebuilds).
+
+    The steps between two rebuilds run in one parallel region (:func:`_worker_steps`): per step
+    a kick-drift, the forces of each colour of chunks, and the barriers between them
+    (:mod:`siloflow.engine.barrier`, ``spin`` polls before a thread sleeps); a rebuild ends the
+    region, runs here and the next region starts with the forces of the step that asked for it.
 
     On entry and on DONE/OUTLET the velocities are on-step and the forces belong to the
     positions. NEIGHBOUR_OVERFLOW leaves the current step unfinished (not counted); the caller
     grows the list, rebuilds it and finishes the step. NUMERICAL_FAULT leaves it unfinished too:
     the state is not usable (see :func:`kick_drift`).
     """
+    partial = np.zeros((workers, 8))  # a cache line per worker
+    result = np.zeros(3, np.int64)
     skin2 = (0.5 * p.skin) ** 2
-    half_kicks = 1
+    done = 0
     rebuilds = 0
-    for step in range(n_steps):
-        max_disp2, below, faults = kick_drift(st, p, n, half_kicks)
-        if faults > 0:
-            return NUMERICAL_FAULT, step, rebuilds
-        half_kicks = 2
-        if max_disp2 > skin2:
-            rebuilds += 1
-            if rebuild(st, p, n) > st.nbr.shape[1]:
-                return NEIGHBOUR_OVERFLOW, step, rebuilds
-        compute_forces(st, p, n, True, workers, False)
-        if below > 0 or step == n_steps - 1:
-            half_kick(st, p, n)
-            return (OUTLET if below > 0 else DONE), step + 1, rebuilds
-    return DONE, n_steps, rebuilds
+    below_drifted = -1  # no step drifted yet
+    while True:
+        _steps_loop(st.pos, st.vel, st.omega, st.quat, st.force, st.torque, st.pos_ref, st.species, st.nbr,
+                    st.nbr_count, st.hist_xi, st.wall_xi, st.wall_near, st.chunk_start, st.layers, p.radius, p.mass,
+                    p.inv_mass, p.inv_inertia, p.model, p.pair_law, p.wall_law, p.walls, p.wall_ids, p.gx, p.gy, p.gz,
+                    p.dt, p.clamp_normal, p.outlet_z, p.domain_radius ** 2, skin2, n_steps - done, below_drifted,
+                    workers, sync, spin, partial, result)
+        done += result[_STEPS]
+        if result[_STATUS] != _REBUILD_DUE:
+            return result[_STATUS], done, rebuilds
+        rebuilds += 1
+        if rebuild(st, p, n) > st.nbr.shape[1]:
+            return NEIGHBOUR_OVERFLOW, done, rebuilds
+        below_drifted = result[_BELOW]
 
 
 @_jit
@@ -706,6 +877,7 @@ class CpuBackend:
         self.n = int(n)
         self.params = params
         self.arrays = arrays
+        self._sync = sync_words()  # the barrier of the parallel regions (one region runs at a time)
         self._load_springs(np.asarray(pairs, np.int64).reshape(-1, 2), np.asarray(springs, float).reshape(-1, 3),
                            int(neighbour_capacity))
         self.start_attempts = self.rebuild()
@@ -756,18 +928,21 @@ class CpuBackend:
             attempts += 1
         return attempts
 
+    def _workers(self, threads: int) -> int:
+        numba.set_num_threads(min(threads, available_cores()))
+        return numba.get_num_threads()
+
     def compute_forces(self, update_history: bool, threads: int):
-        numba.set_num_threads(threads)
-        compute_forces(self.arrays, self.params, self.n, update_history, numba.get_num_threads())
+        compute_forces(self.arrays, self.params, self.n, update_history, self._workers(threads), self._sync,
+                       BARRIER_SPIN)
 
     def advance(self, n_steps: int, threads: int) -> tuple[int, int, int]:
-        numba.set_num_threads(threads)
-        workers = numba.get_num_threads()
-        status, done, rebuilds = advance(self.arrays, self.params, self.n, n_steps, workers)
+        workers = self._workers(threads)
+        status, done, rebuilds = advance(self.arrays, self.params, self.n, n_steps, workers, self._sync, BARRIER_SPIN)
         if status == NEIGHBOUR_OVERFLOW:  # finish the step after growing the list
             rebuilds += self.rebuild()
-            compute_forces(self.arrays, self.params, self.n, True, workers)
-            half_kick(self.arrays, self.params, self.n)
+            compute_forces(self.arrays, self.params, self.n, True, workers, self._sync, BARRIER_SPIN)
+            half_kick(self.arrays, self.params, self.n, workers)
             status = OUTLET  # that step's outlet count was not taken: the engine looks
             done += 1
         return status, done, rebuilds

@@ -17,6 +17,8 @@ import numpy as np
 
 from ..geometry.silo import N_WALLS
 
+MAX_CHUNKS = 16  # chunks of each colour in the force loop (siloflow.engine.cpu.balance_chunks)
+
 
 class Arrays(NamedTuple):
     # particles (sorted slots, capacity rows; the first n are live)
@@ -46,7 +48,8 @@ class Arrays(NamedTuple):
     # cell list
     cell_start: np.ndarray   # (max_cells + 1,) int32
     cell_fill: np.ndarray    # (max_cells,) int32
-    layers: np.ndarray       # (2,) int64: cells per z layer, number of z layers (of the last build)
+    layers: np.ndarray       # (3,) int64: cells per z layer, number of z layers, chunks per colour (last build)
+    chunk_start: np.ndarray  # (2 MAX_CHUNKS + 1,) int32: first slot of each chunk of the force loop, then the end
     # per-thread row buffers for aligning the history
     thread_partner: np.ndarray  # (threads, nbr_cap + padding) int32
     thread_xi: np.ndarray       # (threads, nbr_cap + padding, 3)
@@ -95,7 +98,8 @@ def allocate(capacity: int, n_ids: int, nbr_cap: int, n_walls: int = N_WALLS) ->
         hist_count=np.zeros(capacity, i32), wall_xi=np.zeros((capacity, n_walls, 3), f),
         wall_near=np.zeros(capacity, np.uint8),
         nbr=np.zeros((capacity, nbr_cap), i32), nbr_count=np.zeros(capacity, i32),
-        cell_start=np.zeros(max_cells + 1, i32), cell_fill=np.zeros(max_cells, i32), layers=np.zeros(2, np.int64),
+        cell_start=np.zeros(max_cells + 1, i32), cell_fill=np.zeros(max_cells, i32), layers=np.zeros(3, np.int64),
+        chunk_start=np.zeros(2 * MAX_CHUNKS + 1, i32),
         **thread_buffers(threads, nbr_cap),
     )
 

@@ -1,23 +1,27 @@
 """The thread count of a CPU engine, chosen by timing its own steps.
 
-Whether more threads pay depends on the system and on the machine: each parallel region of a
-step costs a wake-up of the sleeping threads (~10–20 µs here), the force loop's unit of work is
-a slab of two cell layers, and another process on the machine takes cores away. On 2 cores, two
+Whether more threads pay depends on the system and on the machine: each step has three
+barriers (a thread that waits longer than a bounded spin sleeps and must be woken), the force
+loop's unit of work is a slab of two cell layers, and another process on the machine takes
+cores away. On 2 cores, two
 threads were 1.6 times faster than one for the tiny preset's 2,000 particles in a tall bed, but
 0.3–0.7 times as fast for 250–2,000 particles in a thin one (docs/performance.md). A rule on N
 alone cannot tell these apart; a measurement can.
 
-The tuner runs rounds: trials of every candidate count, interleaved in two passes (the
-incumbent first: A B A B, so that a drift of the machine's speed hits both alike), each trial
-sized to take about :data:`TRIAL_SECONDS` (at least :data:`MIN_TRIAL_STEPS` steps); at the
+The tuner runs rounds: trials of every candidate count, interleaved in :data:`PASSES` passes
+(the incumbent first: A B A B A B, so that a drift of the machine's speed hits both alike), each
+trial sized to take about :data:`TRIAL_SECONDS` (at least :data:`MIN_TRIAL_STEPS` steps); at the
 start, :data:`WARM_UP_STEPS` on each count only warm it up (its threads start) and are not
-compared. Then the fastest
-(the incumbent unless another is :data:`SWITCH_MARGIN` faster) runs alone for an exploitation
-period: :data:`EXPLOIT_SECONDS`, doubling after each round that kept the same count up to
-:data:`MAX_EXPLOIT_SECONDS`, and never less than the round's losing trials divided by
-:data:`TRIAL_SHARE`, so trials take at most ~5 % of the time even when one count is
-pathologically slow. The engine's results do not depend on its thread count (bitwise), so
-tuning changes only the speed.
+compared. A count is judged by its fastest trial of the round: on a VM the noise only ever slows
+a trial (the hypervisor steals the core, another process takes it, a rebuild falls into it), so
+the fastest of three is the least disturbed, and one unlucky trial does not decide. Then the
+fastest count (the incumbent unless another is :data:`SWITCH_MARGIN` faster) runs alone for an
+exploitation period: :data:`EXPLOIT_SECONDS` after a switch, doubling after each round that kept
+the same count up to :data:`MAX_EXPLOIT_SECONDS`, and stretched towards the round's losing trials
+divided by :data:`TRIAL_SHARE` (at most doubling from one round to the next), so trials take
+~5 % of the time even when one count is pathologically slow. Every round is a re-trial: a round that chose wrongly (a burst that slowed
+all of one count's trials) is undone by the next one, :data:`EXPLOIT_SECONDS` later. The engine's
+results do not depend on its thread count (bitwise), so tuning changes only the speed.
 """
 
 from __future__ import annotations
@@ -26,6 +30,7 @@ import math
 from dataclasses import dataclass
 
 TRIAL_SECONDS = 0.05
+PASSES = 3
 MIN_TRIAL_STEPS = 20
 WARM_UP_STEPS = 5
 EXPLOIT_SECONDS = 2.0
@@ -69,7 +74,8 @@ class ThreadTuner:
         self.best = self.candidates[-1]
         self.rates: dict[int, float] = {}       # particle-steps per second, last measured
         self._round: list[tuple[int, bool]] = []  # trials to run: (threads, counted)
-        self._trials: dict[int, list[float]] = {}  # this round: threads → [particle-steps, seconds]
+        self._fastest: dict[int, float] = {}    # this round: threads → its fastest trial (particle-steps/s)
+        self._trial_seconds: dict[int, float] = {}  # this round: threads → seconds in its trials
         self._new_round(warm_up=True)
         self._exploit = EXPLOIT_SECONDS
         self._exploit_seconds = self._exploit
@@ -97,7 +103,7 @@ class ThreadTuner:
         if len(self.candidates) == 1:
             return
         order = [self.best] + [t for t in reversed(self.candidates) if t != self.best]
-        self._round = ([(t, False) for t in order] if warm_up else []) + [(t, True) for t in order * 2]
+        self._round = ([(t, False) for t in order] if warm_up else []) + [(t, True) for t in order * PASSES]
 
     def _next(self, n: int) -> _Segment:
         if self._round:
@@ -114,18 +120,22 @@ class ThreadTuner:
             self._new_round()
             return
         if segment.counted:
-            total = self._trials.setdefault(segment.threads, [0.0, 0.0])
-            total[0] += segment.particle_steps
-            total[1] += segment.seconds
+            t = segment.threads
+            rate = segment.particle_steps / segment.seconds if segment.seconds > 0 else 0.0
+            self._fastest[t] = max(self._fastest.get(t, 0.0), rate)
+            self._trial_seconds[t] = self._trial_seconds.get(t, 0.0) + segment.seconds
         if self._round:
             return
-        rate = {t: ps / s if s > 0 else 0.0 for t, (ps, s) in self._trials.items()}
+        rate = self._fastest
         fastest = max(rate, key=rate.get)
         if fastest != self.best and rate[fastest] > SWITCH_MARGIN * rate.get(self.best, 0.0):
             self.best = fastest
             self._exploit = EXPLOIT_SECONDS
         else:
             self._exploit = min(2 * self._exploit, MAX_EXPLOIT_SECONDS)
-        losing = sum(s for t, (_, s) in self._trials.items() if t != self.best)
-        self._exploit_seconds = max(self._exploit, losing / TRIAL_SHARE)
-        self._trials = {}
+        losing = sum(s for t, s in self._trial_seconds.items() if t != self.best)
+        # stretched for a count whose trials are slow, but at most doubled per round: trials that
+        # were slow by bad luck do not buy a long exploitation of the wrong count
+        self._exploit_seconds = max(self._exploit, min(losing / TRIAL_SHARE, 2 * self._exploit_seconds))
+        self._fastest = {}
+        self._trial_seconds = {}
