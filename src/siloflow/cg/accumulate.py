@@ -409,10 +409,11 @@ MIN_RING_POINTS = 128  # points on every ring, whatever its radius (small rings 
 def ring_points(r_grid: np.ndarray, sigma: float, arc_spacing: float) -> np.ndarray:
     """Q(r) points per ring for the azimuthal average of the kinetic stresses: at most
     ``arc_spacing``·σ of arc apart and at least :data:`MIN_RING_POINTS`. Against a brute-force
-    average over 32,768 azimuths of random polydisperse frames (the paper's kernel, σ/2 of arc),
-    the error was at most 1.6e-3 of the largest component at a ring and 2e-4 in the median; with
-    64 points at least it was 6e-3, with 16 1.3e-2 (the kernel's jump at its cutoff, which the
-    shares of :func:`accumulate_kinetic_axisymmetric` smooth, limits small rings)."""
+    average over 32,768 azimuths of random polydisperse frames with the paper's kernel (σ/2 of
+    arc), the error was at most 6e-3 of the largest component at a ring and about 1e-3 typically;
+    it falls only as the first power of the spacing, because of the kernel's jump at its cutoff
+    (1.8 % of its peak for the paper's kernel; with the σ = w kernel cut at 4σ, 0.03 %, the errors
+    were below 1e-4)."""
     return np.maximum(MIN_RING_POINTS, np.ceil(2.0 * math.pi * r_grid / (arc_spacing * sigma))).astype(np.int64)
 
 
