@@ -186,6 +186,15 @@ class Config(_Section):
         for name, value in rows.items():
             if value < dt:
                 raise ValueError(f"{name} = {value!r} s is shorter than the time step {dt:.3g} s")
+        interval = self.measurements.interval
+        for name, value in (("protocol.discharge_duration", self.protocol.discharge_duration),
+                            ("protocol.settle_max_time", self.protocol.settle_max_time)):
+            if interval > value:  # a phase runs in whole measurement rows: it would be stretched
+                raise ValueError(f"measurements.interval = {interval!r} s is longer than {name} = {value!r} s")
+        snapshots = self.output.snapshot_interval
+        if 0 < snapshots < interval:  # snapshots are taken at measurement rows
+            raise ValueError(f"output.snapshot_interval = {snapshots!r} s is shorter than measurements.interval = "
+                             f"{interval!r} s (snapshots are taken at its rows)")
         return self
 
     # ------------------------------------------------------------- derived values
