@@ -27,9 +27,10 @@ def test_paper_preset_is_the_paper():
     assert c.species_table().radius[-1] == pytest.approx(9 / 16 * R_B)
 
 
-def test_a_file_starts_from_a_preset_and_overrides_keys(tmp_path):
+@pytest.mark.parametrize("mark", [b"", b"\xef\xbb\xbf"], ids=["plain", "byte-order mark"])
+def test_a_file_starts_from_a_preset_and_overrides_keys(tmp_path, mark):
     path = tmp_path / "run.toml"
-    path.write_text('preset = "small"\nseed = 7\n[particles]\ncount = 1234\n[silo]\norifice_radius = 0.08\n')
+    path.write_bytes(mark + b'preset = "small"\nseed = 7\n[particles]\ncount = 1234\n[silo]\norifice_radius = 0.08\n')
     c = load_config(path)
     assert (c.particles.count, c.seed, c.silo.orifice_radius) == (1234, 7, 0.08)
     assert c.material.youngs_modulus == PRESETS["small"]["material"]["youngs_modulus"]

@@ -364,7 +364,7 @@ def load_config(path: str | Path | None = None, preset: str | None = None) -> Co
         return config_from_dict({}, "config", preset)
     path = Path(path)
     try:
-        data = tomllib.loads(path.read_bytes().decode("utf-8"))
+        data = tomllib.loads(path.read_bytes().decode("utf-8-sig"))  # a byte-order mark some editors write is not TOML
     except FileNotFoundError:
         raise ConfigError(f"config file {str(path)!r} does not exist") from None
     except IsADirectoryError:

@@ -180,10 +180,10 @@ def make_plan(preset: str | None = None, path: str | Path | None = None, **chang
     if path is not None:
         source = str(path)
         try:
-            data = tomllib.loads(Path(path).read_text())
+            data = tomllib.loads(Path(path).read_bytes().decode("utf-8-sig"))
         except FileNotFoundError:
             raise PlanError(f"plan file {source!r} does not exist") from None
-        except tomllib.TOMLDecodeError as error:
+        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as error:
             raise PlanError(f"{source}: not valid TOML ({error})") from None
     named = data.get("preset")
     if preset is not None and named is not None and named != preset:
