@@ -375,4 +375,6 @@ def load_config(path: str | Path | None = None, preset: str | None = None) -> Co
         raise ConfigError(f"config file {str(path)!r}: {error.strerror or error}") from None
     except tomllib.TOMLDecodeError as error:
         raise ConfigError(f"{path}: not valid TOML ({error})") from None
+    except RecursionError:
+        raise ConfigError(f"{path}: its arrays or tables nest too deeply to be a config") from None
     return config_from_dict(data, str(path), preset)

@@ -185,6 +185,8 @@ def make_plan(preset: str | None = None, path: str | Path | None = None, **chang
             raise PlanError(f"plan file {source!r} does not exist") from None
         except (tomllib.TOMLDecodeError, UnicodeDecodeError) as error:
             raise PlanError(f"{source}: not valid TOML ({error})") from None
+        except RecursionError:
+            raise PlanError(f"{source}: its arrays or tables nest too deeply to be a plan") from None
     named = data.get("preset")
     if preset is not None and named is not None and named != preset:
         raise PlanError(f"{source}: preset = {named!r} conflicts with --preset {preset}")
