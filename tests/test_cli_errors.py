@@ -18,6 +18,9 @@ from siloflow.cli import main  # noqa: E402
 from siloflow.experiments import SiloRun, config_from_dict  # noqa: E402
 
 
+LIGGGHTS_BED = Path(__file__).parent / "data" / "liggghts" / "bed.dump"
+
+
 @pytest.fixture(scope="module")
 def finished(tmp_path_factory):
     directory = tmp_path_factory.mktemp("cli") / "run"
@@ -100,6 +103,10 @@ CASES = [
     ("cg --width 1e6", lambda t, r: ["cg", run_copy(r, t), "--width", "1e6"], "--width 1e6"),
     ("cg --t-min nan", lambda t, r: ["cg", run_copy(r, t), "--width", "1rb", "--t-min", "nan"], "--t-min nan"),
     ("cg --width -1rb", lambda t, r: ["cg", run_copy(r, t), "--width", "-1rb"], "width '-1rb' must be a positive"),
+    ("cg --timestep 0", lambda t, r: ["cg", str(LIGGGHTS_BED), "--width", "0.004", "--timestep", "0",
+                                      "--out", str(t / "f.nc")], "--timestep 0.0: the time step must be a positive"),
+    ("cg --timestep nan", lambda t, r: ["cg", str(LIGGGHTS_BED), "--width", "0.004", "--timestep", "nan",
+                                        "--out", str(t / "f.nc")], "--timestep nan"),
     # --force replaces a regular file only
     ("export --force onto /dev/null", lambda t, r: ["export-vtu", run_copy(r, t), "--out", "/dev/null", "--force"],
      "/dev/null is a device"),

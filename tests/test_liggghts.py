@@ -293,6 +293,46 @@ def test_missing_column_is_a_one_line_error(tmp_path, column):
     assert "\n" not in message and f"'{column}'" in message and str(path) in message
 
 
+def _set(column, value, row=0):
+    """A row transform for :func:`_rewrite` that sets ``column`` of atom row ``row`` to ``value``."""
+    _, names = _table(_lines(BED))
+    counter = iter(range(10**9))
+
+    def transform(values):
+        if next(counter) == row:
+            values[names.index(column)] = value
+        return values
+    return transform
+
+
+@pytest.mark.parametrize("column, value, says", [
+    ("vx", "inf", "the velocity [inf"), ("x", "nan", "the position [nan"), ("omegaz", "-inf", "angular velocity"),
+    ("mass", "0", "the mass 0.0; it must be positive"), ("radius", "-0.004", "the radius -0.004; it must be positive"),
+    ("id", "nan", "a particle id is nan")])
+def test_values_that_are_not_a_particle_are_refused(tmp_path, column, value, says):
+    path = _rewrite(BED, tmp_path / "bed.dump", rows=_set(column, value))
+    with pytest.raises(ValueError) as info:
+        read_liggghts(path)
+    message = str(info.value)
+    assert "\n" not in message and says in message and str(path) in message
+
+
+def test_a_velocity_without_all_its_components_is_refused(tmp_path):
+    _, names = _table(_lines(BED))
+    path = _rewrite(BED, tmp_path / "bed.dump", columns=[n for n in names if n != "vx"])
+    with pytest.raises(ValueError, match="has the column.s. vy vz but not vx"):
+        read_liggghts(path)
+
+
+def test_a_step_twice_and_a_time_step_not_positive_are_refused(tmp_path):
+    twice = _write(tmp_path / "twice.dump", _lines(BED) + _lines(BED))
+    with pytest.raises(ValueError, match=f"step {STEPS} appears in two frames"):
+        list_liggghts_frames(twice)
+    for timestep in (0.0, -1e-5, math.nan, math.inf):
+        with pytest.raises(ValueError, match="time step must be a positive"):
+            read_liggghts(BED, timestep=timestep)
+
+
 def test_missing_local_column_is_a_one_line_error(tmp_path):
     pairs = _rewrite(PAIRS, tmp_path / "pairs.dump", columns=[f"c_pg[{k}]" for k in range(1, 17) if k != 11])
     with pytest.raises(ValueError) as info:

@@ -117,6 +117,8 @@ def open_liggghts(particles: str | Path, pairs: str | Path | None = None, walls:
     if not frames:
         raise ValueError(f"{particles} holds no frame")
     first, first_mass = read_liggghts(particles, None, None, frames[0][0], timestep=timestep)
+    if first.id.size == 0:  # its species and extent set the fields' tables and grid
+        raise ValueError(f"{particles}: frame {frames[0][0]} (step {frames[0][1]}) holds no particle")
     times = [s if timestep is None else s * timestep for _, s, _ in frames]
     keep, window = _window(times, t_min, t_max)
     if not keep:

@@ -64,6 +64,7 @@ from __future__ import annotations
 
 import gzip
 import itertools
+import math
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -212,8 +213,14 @@ def is_liggghts_dump(path: str | Path) -> bool:
 
 def list_liggghts_frames(path: str | Path) -> list[tuple[int, int, int]]:
     """(frame index, step, row count) of every frame of a LIGGGHTS dump file (atoms for a
-    ``dump custom``, entries for a ``dump local``)."""
-    return [(fr.index, fr.step, fr.count) for fr in _scan(path)]
+    ``dump custom``, entries for a ``dump local``); a step that appears twice is refused (it
+    would be averaged as two snapshots)."""
+    frames = [(fr.index, fr.step, fr.count) for fr in _scan(path)]
+    steps = [step for _, step, _ in frames]
+    if len(set(steps)) < len(steps):
+        twice = next(step for step in steps if steps.count(step) > 1)
+        raise ValueError(f"{path}: step {twice} appears in two frames")
+    return frames
 
 
 def read_dump_frame(path: str | Path, frame: int = -1) -> tuple[int, dict[str, np.ndarray]]:
@@ -239,6 +246,9 @@ def _particles(path, fr: _Frame, data: np.ndarray, species_rule: str):
         return data[:, [col[n] for n in names]]
 
     ids_f = need("id")[:, 0]
+    if not np.isfinite(ids_f).all():
+        raise ValueError(f"{path}: frame {fr.index} (step {fr.step}): a particle id is "
+                         f"{float(ids_f[~np.isfinite(ids_f)][0])!r}")
     ids = np.rint(ids_f).astype(np.int64)
     if np.any(np.abs(ids_f - ids) > 1e-6):
         raise ValueError(f"{path}: frame {fr.index}: non-integer particle ids")
@@ -255,9 +265,20 @@ def _particles(path, fr: _Frame, data: np.ndarray, species_rule: str):
     radius = need("radius")[:, 0] if "radius" in col or "diameter" not in col else 0.5 * need("diameter")[:, 0]
     mass = need("mass")[:, 0]
     n = ids.size
-    velocity = need("vx", "vy", "vz") if all(c in col for c in ("vx", "vy", "vz")) else np.zeros((n, 3))
-    omega = (need("omegax", "omegay", "omegaz") if all(c in col for c in ("omegax", "omegay", "omegaz"))
-             else np.zeros((n, 3)))
+    velocity = _vector(path, fr, col, need, ("vx", "vy", "vz"))
+    omega = _vector(path, fr, col, need, ("omegax", "omegay", "omegaz"))
+    for name, values in (("position", position), ("radius", radius), ("mass", mass), ("velocity", velocity),
+                         ("angular velocity", omega)):
+        bad = ~np.isfinite(values) if values.ndim == 1 else ~np.isfinite(values).all(axis=1)
+        if bad.any():
+            k = int(np.flatnonzero(bad)[0])
+            raise ValueError(f"{path}: frame {fr.index} (step {fr.step}): particle id {ids[k]} has the {name} "
+                             f"{values[k].tolist()!r}, not a finite number")
+    for name, values in (("radius", radius), ("mass", mass)):
+        if (values <= 0).any():
+            k = int(np.flatnonzero(values <= 0)[0])
+            raise ValueError(f"{path}: frame {fr.index} (step {fr.step}): particle id {ids[k]} has the {name} "
+                             f"{float(values[k])!r}; it must be positive")
     types = np.rint(need("type")[:, 0]).astype(np.int64) if "type" in col else None
     if species_rule not in ("auto", "type", "radius"):
         raise ValueError(f"species must be 'auto', 'type' or 'radius', not {species_rule!r}")
@@ -275,6 +296,19 @@ def _particles(path, fr: _Frame, data: np.ndarray, species_rule: str):
         raise ValueError(f"{path}: frame {fr.index}: particle id {dup} appears twice")
     return dict(id=ids[order], species=species[order], radius=radius[order], position=position[order],
                 velocity=velocity[order], angular_velocity=omega[order]), mass[order]
+
+
+def _vector(path, fr: _Frame, col: dict, need, names: tuple[str, str, str]) -> np.ndarray:
+    """The three columns ``names`` (a velocity), zeros when the dump has none of them; a dump with
+    some but not all is refused (a missing component must not read as zero)."""
+    present = [c for c in names if c in col]
+    if not present:
+        return np.zeros((fr.count, 3))
+    if len(present) < 3:
+        missing = [c for c in names if c not in col]
+        raise ValueError(f"{path}: frame {fr.index} (step {fr.step}) has the column(s) {' '.join(present)} but not "
+                         f"{' '.join(missing)}")
+    return need(*names)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -628,6 +662,8 @@ def read_liggghts(particles_path: str | Path, pairs_path: str | Path | None = No
     Raises ValueError (one line naming the file) on a missing column (id, x y z, radius, mass),
     a missing frame or an unreadable file.
     """
+    if timestep is not None and not (isinstance(timestep, (int, float)) and math.isfinite(timestep) and timestep > 0):
+        raise ValueError(f"the time step must be a positive number of seconds, got {timestep!r}")
     frames = _scan(particles_path)
     fr = _pick(particles_path, frames, frame)
     particles, mass = _particles(particles_path, fr, _rows(particles_path, fr), species)
