@@ -19,7 +19,7 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, Ti
 from . import DEVICES, __version__, resolve_device, threading_info
 from .experiments import (PRESETS, CheckpointError, ConfigError, RunError, RunFinished, SiloRun, load_config,
                           run_directory_info, thread_shares)
-from .io import SnapshotSeries, is_liggghts_dump, snapshot_to_vtu
+from .io import SnapshotSeries, is_liggghts_dump, refuse_unless_regular, snapshot_to_vtu
 from .io.rundir import os_error_line
 
 
@@ -221,8 +221,13 @@ def _cmd_export(args) -> int:
     entries = series.list()
     if not entries:
         raise RunError(f"{series.path} holds no snapshot")
+    if args.time is not None and args.index is not None:
+        raise RunError(f"--time {args.time!r} and --index {args.index}: give one of them")
+    if series.damaged:  # they are left out of the choice: say so
+        print(f"siloflow: warning: {len(series.damaged)} unreadable snapshot(s) left out, the first: {series.damaged[0]}",
+              file=sys.stderr)
     if args.time is None:
-        index = args.index
+        index = -1 if args.index is None else args.index
     else:
         times = [e["time"] for e in entries]
         slack = 0.5 * (max(times) - min(times)) / max(len(times) - 1, 1)
@@ -236,6 +241,8 @@ def _cmd_export(args) -> int:
     if not out.parent.is_dir():
         raise RunError(f"--out {out}: {out.parent} is not a directory")
     contacts = out.with_name(out.stem + "-contacts.vtu") if args.contacts else None
+    for target in (out, contacts) if contacts else (out,):
+        refuse_unless_regular(target)
     for written in snapshot_to_vtu(snapshot, out, contacts):
         print(f"wrote {written} (snapshot {snapshot.index} of {len(entries)}, t = {snapshot.time:.6g} s, "
               f"{snapshot.phase})")
@@ -243,8 +250,10 @@ def _cmd_export(args) -> int:
 
 
 def _cmd_cg(args) -> int:
-    from .cg import coarse_grain_source, make_kernel, open_liggghts, open_run, suggested_spacing, write_fields
+    from .cg import coarse_grain_source, make_kernel, open_liggghts, open_run, parse_grid, suggested_spacing, write_fields
 
+    if args.timestep is not None and not (math.isfinite(args.timestep) and args.timestep > 0):
+        raise RunError(f"--timestep {args.timestep}: the time step must be a positive number of seconds")
     if args.pairs or args.walls or is_liggghts_dump(args.source):
         source = open_liggghts(args.source, args.pairs, args.walls, args.timestep, args.t_min, args.t_max,
                                args.cylinder_radius)
@@ -259,7 +268,13 @@ def _cmd_cg(args) -> int:
         raise RunError(f"--spacing {args.spacing}: the grid {args.grid} has its point counts; give one or the other")
     spacing = (parse_length(args.spacing, source.big_radius, "--spacing") if args.spacing
                else suggested_spacing(kernel, source.big_radius))
+    try:
+        parse_grid(args.grid, source.cylinder_radius, source.z_range, spacing)
+    except ValueError as error:
+        origin = f"--spacing {args.spacing}" if args.spacing else f"--width {args.width} (points min(σ, r_b)/2 apart)"
+        raise RunError(f"{origin}: {error}") from None
     out = Path(args.out) if args.out else source.path.parent / "fields.nc"
+    refuse_unless_regular(out)
     if out.exists() and not args.force:  # before the work, not after it
         raise RunError(f"{out} exists; pass --force to overwrite it")
     if not out.parent.is_dir():
@@ -277,10 +292,11 @@ def _cmd_cg(args) -> int:
         bar = contextlib.nullcontext()
         progress = lambda k, total: print(f"snapshot {k}/{total}", flush=True)  # noqa: E731
     with bar:
-        dataset = coarse_grain_source(source, kernel, args.grid, spacing, args.blocks, args.species_resolved, progress)
+        dataset = coarse_grain_source(source, kernel, args.grid, spacing, args.blocks, args.species_resolved, progress,
+                                      kinetic=args.kinetic)
     write_fields(dataset, out, force=args.force)
-    print(f"wrote {out} ({dataset.attrs['grid']}, {dataset.attrs['kernel']}, {n} snapshot(s), "
-          f"{dataset.attrs['blocks']} block(s))")
+    print(f"wrote {out} ({dataset.attrs['grid']}, {dataset.attrs['kernel']}, {args.kinetic} kinetic stresses, "
+          f"{n} snapshot(s), {dataset.attrs['blocks']} block(s))")
     return 0
 
 
@@ -498,7 +514,7 @@ def parser() -> argparse.ArgumentParser:
 
     export = sub.add_parser("export-vtu", help="write a snapshot as VTU for ParaView")
     export.add_argument("source", help="run directory, its snapshots/ or a snapshot .h5 file")
-    export.add_argument("--index", type=int, default=-1, help="snapshot index (default: the last)")
+    export.add_argument("--index", type=int, help="snapshot index (default: the last)")
     export.add_argument("--time", type=_finite("--time"), help="the snapshot nearest this time (s)")
     export.add_argument("--out", help="output .vtu (default: next to the snapshot file)")
     export.add_argument("--contacts", action="store_true", help="also write the contact network (lines)")
@@ -507,12 +523,18 @@ def parser() -> argparse.ArgumentParser:
 
     cg = sub.add_parser("cg", help="coarse-grain snapshots into continuum fields (fields.nc)")
     cg.add_argument("source", help="run directory, its snapshots/, a snapshot .h5 file, or a LIGGGHTS particle dump")
-    cg.add_argument("--width", required=True, help="kernel width w: metres (0.004) or multiples of r_b (0.5rb, 2rb)")
+    cg.add_argument("--width", required=True, help="kernel width w in the kernel's convention: metres (0.004) or "
+                                                    "multiples of r_b (0.5rb, 2rb)")
     cg.add_argument("--cutoff", type=float, help="Gaussian cutoff in widths (default 4)")
-    cg.add_argument("--kernel", choices=["gaussian", "lucy"], default="gaussian")
+    cg.add_argument("--kernel", choices=["gaussian", "paper-gaussian", "lucy"], default="gaussian",
+                    help="gaussian: exp(-R^2/2w^2), w the standard deviation (default); paper-gaussian: the paper's "
+                         "exp(-R^2/4w^2) cut at 4w (standard deviation sqrt(2) w); lucy: Lucy's polynomial")
+    cg.add_argument("--kinetic", choices=["instantaneous", "mean-field"], default="instantaneous",
+                    help="kinetic stresses against each snapshot's own velocity field, then averaged (the paper's, "
+                         "default), or against the time-averaged one")
     cg.add_argument("--grid", default="rz", help="rz[:NRxNZ] (default), xz:NXxNZ or xyz:NXxNYxNZ")
     cg.add_argument("--spacing", help="grid spacing for a grid given without counts: metres or multiples of r_b "
-                                      "(default min(w, r_b)/2)")
+                                      "(default min(σ, r_b)/2, σ the kernel's standard deviation)")
     cg.add_argument("--t-min", type=_finite("--t-min"), help="first time after the opening (s); default: the steady window")
     cg.add_argument("--t-max", type=_finite("--t-max"), help="last time after the opening (s)")
     cg.add_argument("--phase", default="discharge", help="snapshots of this phase (default discharge)")

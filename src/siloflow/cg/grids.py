@@ -6,10 +6,14 @@ specification such as ``rz:64x256`` or ``xyz:40x40x120``.
 
 from __future__ import annotations
 
+import math
 import re
 from dataclasses import dataclass
 
 import numpy as np
+
+
+MAX_POINTS = 1e9  # a grid made from a spacing: more points than any field file could hold
 
 
 def _axis(name: str, values) -> np.ndarray:
@@ -93,6 +97,10 @@ def parse_grid(spec: str, cylinder_radius: float, z_range: tuple[float, float],
     if counts is None:
         if spacing is None or not spacing > 0:
             raise ValueError(f"grid {spec!r} has no point counts: it needs a positive spacing, got {spacing!r}")
+        total = math.prod(max(2.0, extent[a] / spacing) for a in kind)
+        if total > MAX_POINTS:
+            raise ValueError(f"grid {spec!r} with points {spacing:.3g} m apart would have {total:.3g} points, "
+                             f"more than {MAX_POINTS:.0e}")
         n = [max(2, int(round(extent[a] / spacing))) for a in kind]
     else:
         n = [int(c) for c in counts.split("x")]
