@@ -380,6 +380,9 @@ def test_time_average_of_the_fields(kinetic):
     np.testing.assert_allclose(ds.velocity_z_block.values, [b["velocity"][..., 2] for b in blocks], rtol=1e-12, atol=1e-14)
     assert ds.kinetic_pressure_block.dims == ("block", "r", "z") and ds.partial_kinetic_pressure_block.dims[:2] == (
         "block", "species")
+    assert ds.partial_momentum_block.dims == ("block", "species", "r", "z", "i") and "kinetic_stress_block" not in ds
+    np.testing.assert_allclose(ds.partial_momentum_block.mean("block"), ds.partial_momentum, rtol=1e-12,
+                               atol=1e-12 * float(np.abs(ds.partial_momentum).max()))
     assert ds.attrs["snapshots"] == 4 and ds.attrs["blocks"] == 2 and ds.attrs["kinetic_stress"] == kinetic
     huge = CartesianGrid(x=np.arange(400.0), y=np.arange(400.0), z=np.arange(400.0))
     with pytest.raises(ValueError, match="xyz:400x400x400 .* GiB"):

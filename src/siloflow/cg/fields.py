@@ -465,7 +465,7 @@ class Fields:
                 spread = np.std([b[name] for b in per_block], axis=0, ddof=1) / math.sqrt(n_blocks)
                 variables[f"{name}_uncertainty"] = xr.Variable(var_dims, spread, {
                     "units": UNITS[name], "description": f"standard error of {name} from {n_blocks} block averages"})
-                if not trail:  # scalars: the block values, for errors of anything formed from them
+                if len(trail) < 2:  # scalars and vectors: the block values, for errors of what is formed from them
                     variables[f"{name}_block"] = xr.Variable(("block",) + var_dims, np.stack([b[name] for b in per_block]),
                                                              {"units": UNITS[name], "description": f"{name} per block"})
         for a, comp in enumerate(grid.components):
