@@ -172,3 +172,18 @@ def test_full_disk(finished, tmp_path, capsys):
             errors = [line for line in capsys.readouterr().err.strip().splitlines()]
             assert len(errors) == 1 and "no space left on the device" in errors[0], errors
             assert list(full.iterdir()) == [], argv
+
+
+def test_advice_after_an_interruption_is_only_what_works(finished, tmp_path):
+    """Ctrl-C: resume advice for a run with a checkpoint, start-again for one without, the same
+    command for a reproduction, nothing for commands that cannot continue."""
+    from argparse import Namespace
+
+    from siloflow.cli import _continue_advice
+
+    assert _continue_advice(Namespace(command="run", out=str(finished), resume=None)) == (
+        f"; continue with `siloflow run --resume {finished}`")
+    assert _continue_advice(Namespace(command="run", out=None, resume=str(finished))).endswith(f"--resume {finished}`")
+    assert "start it again" in _continue_advice(Namespace(command="run", out=str(tmp_path / "new"), resume=None))
+    assert _continue_advice(Namespace(command="reproduce")) == "; continue with the same command"
+    assert _continue_advice(Namespace(command="cg")) == ""

@@ -17,9 +17,9 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
 from . import DEVICES, __version__, resolve_device, threading_info
-from .experiments import (PRESETS, CheckpointError, ConfigError, RunError, RunFinished, SiloRun, load_config,
+from .experiments import (PRESETS, CheckpointError, ConfigError, RunError, RunFinished, SiloRun, checkpoints, load_config,
                           run_directory_info, thread_shares)
-from .io import SnapshotSeries, is_liggghts_dump, refuse_unless_regular, snapshot_to_vtu
+from .io import RunDirectory, SnapshotSeries, is_liggghts_dump, refuse_unless_regular, snapshot_to_vtu
 from .io.rundir import os_error_line
 
 
@@ -605,9 +605,21 @@ def main(argv=None) -> int:
         print(f"siloflow: error: out of memory running `siloflow {args.command}`", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        again = "run the same command again" if args.command == "reproduce" else "`siloflow run --resume DIR`"
-        print(f"siloflow: interrupted; continue with {again}", file=sys.stderr)
+        print(f"siloflow: interrupted{_continue_advice(args)}", file=sys.stderr)
         return 130
+
+
+def _continue_advice(args) -> str:
+    """How to go on after an interruption, only where that works: a reproduction continues where it
+    stopped, a run resumes from a checkpoint (a run stopped before its first has none to resume)."""
+    if args.command == "reproduce":
+        return "; continue with the same command"
+    if args.command != "run":
+        return ""
+    directory = args.out if args.resume in (None, True) else Path(args.resume)
+    if directory is not None and checkpoints(RunDirectory(directory).checkpoints):
+        return f"; continue with `siloflow run --resume {directory}`"
+    return "; it stopped before its first checkpoint, so start it again"
 
 
 def _quiet_pipe() -> int:
