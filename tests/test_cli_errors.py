@@ -81,6 +81,9 @@ CASES = [
     ("k_n = 1e300", bad_config("[material]\nnormal_stiffness = 1e300\n"), "normal_stiffness = 1e+300"),
     ("density = 1e-300", bad_config("[particles]\ndensity = 1e-300\n"), "particles.density = 1e-300"),
     ("dt = inf", bad_config("[numerics]\ndt = inf\nforce_dt = true\n"), "numerics.dt = inf"),
+    ("a radius of 1e-9 m", bad_config("[particles]\ncount = 400\nradii = [0.015625, 1e-9]\n[protocol]\n"
+                                      "settle_max_time = 0.3\n"), "steps for the protocol, more than 1e+10: "
+     "particles.radii from 1e-09 m"),
     ("deeply nested array", bad_config("seed = " + "[" * 5000 + "]" * 5000 + "\n"), "nest too deeply"),
     ("snapshots finer than rows", bad_config("[measurements]\ninterval = 0.01\n[output]\nsnapshot_interval = 0.005\n"),
      "output.snapshot_interval = 0.005 s is shorter than measurements.interval = 0.01 s"),

@@ -24,7 +24,7 @@ from ..physics.parameters import ContactTable, Material
 from ..physics.species import PAPER_BIG_RADIUS, STEEL_DENSITY, SpeciesTable
 
 R_B = PAPER_BIG_RADIUS  # r_b = 1/64 m
-MAX_STEPS = 1e12  # a protocol that needs more steps than this would never end
+MAX_STEPS = 1e10  # a protocol that needs more steps than this would not end (the paper's needs 4e7)
 GAS_GAP = 0.1  # gas lattice spacing 2 r (1 + GAS_GAP); jitter ±GAS_GAP r per axis keeps spheres apart
 MAX_GAS_SOLID_FRACTION = (4.0 / 3.0 * math.pi) / (2.0 * (1.0 + GAS_GAP)) ** 3  # every lattice site filled
 
@@ -172,7 +172,8 @@ class Config(_Section):
         steps = (2 * self.protocol.settle_max_time + self.protocol.discharge_duration) / dt
         if steps > MAX_STEPS:
             raise ValueError(f"Δt = {dt:.3g} s (t_c = {t_c:.3g} s) would need {steps:.2g} steps for the protocol, "
-                             f"more than {MAX_STEPS:.0e}: material.youngs_modulus = {self.material.youngs_modulus!r}, "
+                             f"more than {MAX_STEPS:.0e}: particles.radii from {min(self.species_table().radius):.3g} m, "
+                             f"material.youngs_modulus = {self.material.youngs_modulus!r}, "
                              f"normal_stiffness = {self.material.normal_stiffness!r}, particles.density = "
                              f"{p.density!r}")
         key = "numerics.dt" if self.numerics.dt is not None else "numerics.dt_fraction"
