@@ -201,8 +201,10 @@ def _fields(R: float, width: float, rng, broken=frozenset(), noise: float = 0.00
     momentum = np.zeros(phi_j.shape + (3,))
     excess = 1 + 0.5 * (SPECIES < 0.6 * R_B) * ("segregated" in broken)  # the smallest species' outflow
     momentum[..., 2] = RHO * phi_j * v_z * excess[:, None, None]
+    wiggle = rng.standard_normal((BLOCKS,) + momentum.shape)
     variables |= {"partial_momentum": (("species", "r", "z", "i"), momentum),
-                  "partial_momentum_uncertainty": (("species", "r", "z", "i"), np.abs(momentum) * noise / 3)}
+                  "partial_momentum_block": (("block", "species", "r", "z", "i"),
+                                             momentum * (1 + noise * (wiggle - wiggle.mean(axis=0))))}
     return xr.Dataset(variables, coords={"r": r, "z": z, "species": np.arange(7), "i": ["r", "theta", "z"]},
                       attrs={"blocks": BLOCKS, "width": width, "kernel_convention": "paper",
                              "kinetic_stress": "instantaneous"})

@@ -287,26 +287,35 @@ def _fine(results: SweepResults, rows: list[dict]) -> list:
 
 def _segregation(results: SweepResults, aperture: float) -> tuple | None:
     """Each species' share of the mass flux through the orifice, 2π ∫ P_jz(r, 0) r dr over its sum,
-    and of the mass of the bulk (3R ≤ z ≤ the bulk top, the whole cross-section), with their
-    standard errors: the outflow's from the columns' σ summed in r (the files keep no per-block
-    species momenta; a sum, not a quadrature, because neighbouring columns share particles), the
-    bulk's from the blocks. None without species momenta or without a bulk under the surface layer."""
+    over its share of the mass of the bulk (3R ≤ z ≤ the bulk top, the whole cross-section):
+    (that ratio, its standard error, the outflow's shares, the bulk's). The error comes from the
+    blocks; files without per-block species momenta give the outflow's from the columns' σ summed
+    in r (a sum, not a quadrature: neighbouring columns share particles), an upper bound. None
+    without species momenta or without a bulk under the surface layer."""
     ds = results.fields_of(aperture, results.fine_width)
     R, top = results.radius(aperture), results.bulk_top(aperture)
     if "partial_momentum" not in ds or BULK_HEIGHT * R >= top:
         return None
     r = ds["r"].values
-    flux = np.trapezoid(-orifice_profile(ds["partial_momentum"].sel(i="z")).values * r, r, axis=-1)
-    error = np.trapezoid(orifice_profile(ds["partial_momentum_uncertainty"].sel(i="z")).values * r, r, axis=-1) \
-        if "partial_momentum_uncertainty" in ds else np.full(flux.shape, np.nan)
+
+    def outflow(get):
+        flux = np.trapezoid(-orifice_profile(get("partial_momentum").sel(i="z")).values * r, r, axis=-1)
+        return flux / flux.sum()
 
     def bulk(get):
         rho = get("partial_density").transpose("species", "r", "z").sel(z=slice(BULK_HEIGHT * R, top)).values
         mass = np.trapezoid(rho * r[:, None], r, axis=1).sum(axis=-1)
         return mass / mass.sum()
 
-    share, share_err, _ = block_estimate(bulk, ds)
-    return flux / flux.sum(), error / abs(flux.sum()), share, share_err
+    out, bed = outflow(lambda name: ds[name]), bulk(lambda name: ds[name])
+    if "partial_momentum_block" in ds:
+        ratio, error, _ = block_estimate(lambda get: outflow(get) / bulk(get), ds)
+        return ratio, error, out, bed
+    flux = np.trapezoid(-orifice_profile(ds["partial_momentum"].sel(i="z")).values * r, r, axis=-1)
+    out_err = np.trapezoid(orifice_profile(ds["partial_momentum_uncertainty"].sel(i="z")).values * r, r, axis=-1) \
+        / abs(flux.sum()) if "partial_momentum_uncertainty" in ds else np.full(out.shape, np.nan)
+    _, bed_err, _ = block_estimate(bulk, ds)
+    return out / bed, out / bed * np.hypot(out_err / out, bed_err / bed), out, bed
 
 
 def _flow_findings(results: SweepResults, rows: list[dict], fielded: list[dict]) -> list[dict]:
@@ -330,9 +339,10 @@ def _flow_findings(results: SweepResults, rows: list[dict], fielded: list[dict])
     criterion = (f"each species' share of the outflow through the orifice within {F.SEGREGATION_TOLERANCE:g} "
                  f"(relative) of its share of the bulk (z ≥ {BULK_HEIGHT:g} R), every aperture (Holm across all)")
     if shares:
-        result = F.relative_agreement(*(np.concatenate([s[k] for s in shares.values()]) for k in range(4)),
+        ratio, error = (np.concatenate([s[k] for s in shares.values()]) for k in range(2))
+        result = F.relative_agreement(ratio, error, np.ones_like(ratio), np.zeros_like(ratio),
                                       F.SEGREGATION_TOLERANCE, criterion)
-        result["per_aperture"] = {str(a): {"outflow": s[0].tolist(), "bulk": s[2].tolist()} for a, s in shares.items()}
+        result["per_aperture"] = {str(a): {"outflow": s[2].tolist(), "bulk": s[3].tolist()} for a, s in shares.items()}
     else:
         result = F.unmeasurable(criterion, "no fields with species momenta and a bulk under the surface layer")
     out.append(_row("1c", "segregation is very weak: the outflow has the bed's composition", "§3 (Fig. 2a's reading)",
