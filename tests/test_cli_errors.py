@@ -84,6 +84,8 @@ CASES = [
     ("a radius of 1e-9 m", bad_config("[particles]\ncount = 400\nradii = [0.015625, 1e-9]\n[protocol]\n"
                                       "settle_max_time = 0.3\n"), "steps for the protocol, more than 1e+10: "
      "particles.radii from 1e-09 m"),
+    ("empty config", lambda t, r: (t / "empty.toml").write_text("# nothing yet\n") and
+     ["run", str(t / "empty.toml"), "--out", str(t / "out")], "empty.toml sets nothing: name a preset"),
     ("deeply nested array", bad_config("seed = " + "[" * 5000 + "]" * 5000 + "\n"), "nest too deeply"),
     ("snapshots finer than rows", bad_config("[measurements]\ninterval = 0.01\n[output]\nsnapshot_interval = 0.005\n"),
      "output.snapshot_interval = 0.005 s is shorter than measurements.interval = 0.01 s"),

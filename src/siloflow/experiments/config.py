@@ -378,4 +378,6 @@ def load_config(path: str | Path | None = None, preset: str | None = None) -> Co
         raise ConfigError(f"{path}: not valid TOML ({error})") from None
     except RecursionError:
         raise ConfigError(f"{path}: its arrays or tables nest too deeply to be a config") from None
+    if not data and preset is None:  # it would run the paper's 393,216 particles without a word
+        raise ConfigError(f"{path} sets nothing: name a preset in it (preset = \"tiny\") or give --preset")
     return config_from_dict(data, str(path), preset)
