@@ -1,12 +1,12 @@
 """The thread count of a CPU engine, chosen by timing its own steps.
 
 Whether more threads pay depends on the system and on the machine: each step has three
-barriers (a thread that waits longer than a bounded spin sleeps and must be woken), the force
-loop's unit of work is a slab of two cell layers, and another process on the machine takes
-cores away. On 2 cores, two
-threads were 1.6 times faster than one for the tiny preset's 2,000 particles in a tall bed, but
-0.3–0.7 times as fast for 250–2,000 particles in a thin one (docs/performance.md). A rule on N
-alone cannot tell these apart; a measurement can.
+barriers (a thread that waits longer than a bounded spin sleeps and must be woken), a short bed
+has few chunks of the force loop to share out (each spans at least two cell layers), and another
+process on the machine takes cores away. On 2 cores, two threads were 1.6 times faster than one
+for the tiny preset's 2,000 particles in a tall bed, but 0.3–0.7 times as fast for 250–2,000
+particles in a thin one (docs/performance.md). A rule on N alone cannot tell these apart; a
+measurement can.
 
 The tuner runs rounds: trials of every candidate count, interleaved in :data:`PASSES` passes
 (the incumbent first: A B A B A B, so that a drift of the machine's speed hits both alike), each
@@ -19,9 +19,10 @@ fastest count (the incumbent unless another is :data:`SWITCH_MARGIN` faster) run
 exploitation period: :data:`EXPLOIT_SECONDS` after a switch, doubling after each round that kept
 the same count up to :data:`MAX_EXPLOIT_SECONDS`, and stretched towards the round's losing trials
 divided by :data:`TRIAL_SHARE` (at most doubling from one round to the next), so trials take
-~5 % of the time even when one count is pathologically slow. Every round is a re-trial: a round that chose wrongly (a burst that slowed
-all of one count's trials) is undone by the next one, :data:`EXPLOIT_SECONDS` later. The engine's
-results do not depend on its thread count (bitwise), so tuning changes only the speed.
+~5 % of the time even when one count is pathologically slow. Every round is a re-trial: a round
+that chose wrongly (a burst that slowed all of one count's trials) is undone by the next one,
+:data:`EXPLOIT_SECONDS` later. The engine's results do not depend on its thread count (bitwise),
+so tuning changes only the speed.
 """
 
 from __future__ import annotations
