@@ -44,8 +44,7 @@ def main(argv=None):
                   f"peak RSS={row['peak_rss_mib']:.0f} MiB", flush=True)
 
     for n in args.sizes:
-        for threads in args.threads:
-            run_bench([n], args.steps, threads=threads, log=log, on_row=show)
+        run_bench([n], args.steps, threads=args.threads, tuned=False, log=log, on_row=show)
     RESULTS.mkdir(exist_ok=True)
     (RESULTS / "engine.json").write_text(json.dumps(rows, indent=1))
     return rows
