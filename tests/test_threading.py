@@ -6,7 +6,6 @@ import subprocess
 import sys
 
 import numba
-import numpy as np
 import psutil
 import pytest
 from test_engine import settling_silo
