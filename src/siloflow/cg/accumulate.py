@@ -13,8 +13,8 @@ force (or velocity) component, second the branch (or velocity) component.
 The ``kinetic_stress`` channels (and ``partial_kinetic_stress`` per species) hold the snapshot's
 own kinetic stresses, which are not linear in the particles: σ^k = −(K − P⊗P/ρ) with this
 snapshot's ρ, P, K. On a Cartesian grid they follow from the other channels point by point
-(:func:`instantaneous_kinetic`); on an (r, z) grid :func:`accumulate_kinetic_axisymmetric` forms
-them at points spread around each ring and averages them over the ring.
+(``siloflow.cg.fields.accumulate_frame``); on an (r, z) grid :func:`accumulate_kinetic_axisymmetric`
+forms them at points spread around each ring and averages them over the ring.
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ import math
 import numba as nb
 import numpy as np
 
-from .kernels import NODE_COUNTS, kernel_value, quadrature_rule, ring_moments, segment_integral
+from .kernels import GAUSSIAN, NODE_COUNTS, kernel_value, quadrature_rule, ring_moments, segment_integral
 
 CHANNELS = {"density": 0, "solid_fraction": 1, "momentum": slice(2, 5), "momentum_flux": slice(5, 14),
             "contact_stress": slice(14, 23), "wall_force_density": slice(23, 26), "kinetic_stress": slice(26, 35)}
@@ -500,6 +500,7 @@ def accumulate_kinetic_axisymmetric(kind, w, h, amplitude, r_grid, z_grid, row_o
         for ir in range(n_r):
             r = r_grid[ir]
             n_points = points_per_ring[ir]
+            step = 2.0 * math.pi / n_points
             buffer[:n_points, :] = 0.0
             lo, hi = _window(rho_sorted, r - h, r + h)
             for k in range(lo, hi):
@@ -513,7 +514,6 @@ def accumulate_kinetic_axisymmetric(kind, w, h, amplitude, r_grid, z_grid, row_o
                 product = r * rho
                 # the arc of the ring inside the support, |θ − α| < half:
                 # cos(θ − α) > (r² + ρ² + dz² − h²)/(2rρ)
-                step = 2.0 * math.pi / n_points
                 q_lo, q_hi = 0, n_points - 1
                 half = math.pi
                 if product > 0.0:
@@ -538,7 +538,7 @@ def accumulate_kinetic_axisymmetric(kind, w, h, amplitude, r_grid, z_grid, row_o
                     if half < math.pi:
                         share = max(0.0, min(theta + 0.5 * step, alpha + half)
                                     - max(theta - 0.5 * step, alpha - half)) / step
-                    phi = share * kernel_value(kind, w, math.inf, amplitude, d2) if kind == 0 else \
+                    phi = share * kernel_value(kind, w, math.inf, amplitude, d2) if kind == GAUSSIAN else \
                         kernel_value(kind, w, h, amplitude, d2)
                     if phi == 0.0:
                         continue
@@ -549,8 +549,7 @@ def accumulate_kinetic_axisymmetric(kind, w, h, amplitude, r_grid, z_grid, row_o
             point = iz * n_r + ir
             weight = 1.0 / n_points
             for row in range(n_points):
-                theta = 2.0 * math.pi * row / n_points
-                c, sn = math.cos(theta), math.sin(theta)
+                c, sn = math.cos(step * row), math.sin(step * row)
                 rho = buffer[row, 1]
                 vx = vy = vz = 0.0
                 if buffer[row, 0] > EMPTY_SOLID_FRACTION:
@@ -560,22 +559,3 @@ def accumulate_kinetic_axisymmetric(kind, w, h, amplitude, r_grid, z_grid, row_o
                     _fluctuation_stress(buffer, row, _POINT_COLUMNS + _PARTIAL_COLUMNS * sp, vx, vy, vz,
                                         out_species, point * n_species + sp, _PARTIAL_KINETIC, c, sn, weight)
 
-
-def instantaneous_kinetic(out: np.ndarray, out_species: np.ndarray) -> None:
-    """Fill the kinetic-stress channels of one snapshot on a Cartesian grid from its own ρ, P, K at
-    each point (``out[point, :]``, ``out_species[point, species, :]``): σ^k = −(K − P⊗V) and
-    s^j = −(K_j − P_j⊗V − V⊗P_j + ρ_j V⊗V), V = P/ρ (0 where the solid fraction is below 1e-6)."""
-    density = out[:, CHANNELS["density"]]
-    momentum = out[:, CHANNELS["momentum"]]
-    filled = out[:, CHANNELS["solid_fraction"]] > EMPTY_SOLID_FRACTION
-    velocity = np.where(filled[:, None], momentum / np.where(filled, density, 1.0)[:, None], 0.0)
-    outer = (momentum[:, :, None] * velocity[:, None, :]).reshape(-1, 9)
-    out[:, CHANNELS["kinetic_stress"]] = -(out[:, CHANNELS["momentum_flux"]] - outer)
-    if out_species.shape[1]:
-        rho_j = out_species[..., PARTIAL_CHANNELS["density"]]
-        p_j = out_species[..., PARTIAL_CHANNELS["momentum"]]
-        v = velocity[:, None, :]
-        cross = (p_j[..., :, None] * v[..., None, :] + v[..., :, None] * p_j[..., None, :]
-                 - rho_j[..., None, None] * v[..., :, None] * v[..., None, :])
-        out_species[..., PARTIAL_CHANNELS["partial_kinetic_stress"]] = -(
-            out_species[..., PARTIAL_CHANNELS["momentum_flux"]] - cross.reshape(cross.shape[:-2] + (9,)))

@@ -43,7 +43,7 @@ import xarray as xr
 
 from .accumulate import (CHANNELS, EMPTY_SOLID_FRACTION, N_CHANNELS, N_PARTIAL_CHANNELS, PARTIAL_CHANNELS,
                          accumulate_axisymmetric, accumulate_cartesian, accumulate_kinetic_axisymmetric,
-                         instantaneous_kinetic, ring_points)
+                         ring_points)
 from .grids import AxisymmetricGrid, CartesianGrid
 from .kernels import Kernel
 
@@ -190,9 +190,12 @@ def accumulate_frame(frame: Frame, grid, kernel: Kernel, species_resolved: bool 
                                             ring_points(grid.r, kernel.sigma, ARC_SPACING), *common[:7], *common[-2:])
     elif isinstance(grid, CartesianGrid):
         accumulate_cartesian(kind, w, h, amplitude, grid.x, grid.y, grid.z, table_x, table_w, *common)
-        if kinetic == INSTANTANEOUS:
-            points = math.prod(internal)
-            instantaneous_kinetic(out.reshape(points, N_CHANNELS), out_species.reshape(points, n_species, N_PARTIAL_CHANNELS))
+        if kinetic == INSTANTANEOUS:  # point by point: the mean-field formula on this frame's own fields
+            own = derive(out, out_species, frame.species_radius, MEAN_FIELD)
+            out[..., CHANNELS["kinetic_stress"]] = own["kinetic_stress"].reshape(internal + (9,))
+            if n_species:
+                partial = np.moveaxis(own["partial_kinetic_stress"], 0, -3)  # species back after the grid
+                out_species[..., PARTIAL_CHANNELS["partial_kinetic_stress"]] = partial.reshape(internal + (n_species, 9))
     else:
         raise TypeError(f"not a grid: {grid!r}")
     axes = tuple(range(len(internal) - 1, -1, -1))
