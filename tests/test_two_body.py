@@ -127,7 +127,7 @@ def test_oblique_impact_on_plate_in_gross_sliding(clamp):
     v = engine.velocities[0]
     w = engine.angular_velocities[0]
     if clamp:
-        e = 0.8829  # the clamped contact ends when the force, not the overlap, vanishes (SPEC §2)
+        e = 0.8829  # the clamped contact ends when the force, not the overlap, vanishes (docs/engine.md)
     assert v[2] == pytest.approx(e * abs(v_n), rel=2e-3)
     # rigid-body gross sliding: v_t' = v_t − μ(1+e)|v_n|,  ω' = (5/2) μ (1+e) |v_n| / r about +y
     assert v[0] == pytest.approx(v_t - mu * (1 + e) * abs(v_n), rel=1e-2)

@@ -1,4 +1,4 @@
-"""A slow, obviously-correct float64 DEM written straight from SPEC §2–4, for testing only.
+"""A slow, obviously-correct float64 DEM written straight from docs/engine.md, for testing only.
 
 All pairs are tested (O(N²)); contacts are handled one by one with NumPy vectors; springs live
 in dictionaries keyed by particle ids. Nothing here is shared with the package's kernels.
@@ -94,7 +94,7 @@ def hertz_mindlin(overlap, r_eff, m_eff, youngs, poisson, restitution):
 
 def contact(n, overlap, r_i, r_j, v_i, w_i, v_j, w_j, spring, k_n, g_n, k_t, g_t, mu, spring_dt, clamp,
             spring_cap=False):
-    """One contact as SPEC §2 states it (``spring_cap``: Coulomb's cap on the spring force alone, as
+    """One contact as docs/engine.md states it (``spring_cap``: Coulomb's cap on the spring force alone, as
     LIGGGHTS's `tangential_history`). Returns (force on i, tangential force, lever arm, spring)."""
     c_minus_xi = -(r_i - overlap / 2) * n
     c_minus_xj = (r_j - overlap / 2) * n

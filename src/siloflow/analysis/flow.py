@@ -1,4 +1,4 @@
-"""Flow-rate analysis of ``flow.csv``: steady-state window, block averages, W_f and W_r (SPEC §6)."""
+"""Flow-rate analysis of ``flow.csv``: steady-state window, block averages, W_f and W_r (docs/experiment.md)."""
 
 from __future__ import annotations
 

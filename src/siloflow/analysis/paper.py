@@ -1,4 +1,4 @@
-"""The numbers the paper reads off its fields and flow rates (paper §3, SPEC §8).
+"""The numbers the paper reads off its fields and flow rates (paper §3; docs/reproduce.md).
 
 Plain NumPy on arrays (or xarray fields on an (r, z) grid): profiles at the orifice and on the
 axis (the r = 0 column the figures draw, and the band r ≤ R/4 the findings read), the transition

@@ -1,4 +1,4 @@
-"""Free surface and bulk solid fraction of a bed in a cylinder (SPEC §6), from particle arrays."""
+"""Free surface and bulk solid fraction of a bed in a cylinder (docs/experiment.md), from particle arrays."""
 
 from __future__ import annotations
 

@@ -5,7 +5,7 @@ The problem (also built for LIGGGHTS by :mod:`siloflow.bench.liggghts`):
 * the paper's 7 species (r_b = 1/64 m down to 9/16 r_b, equal number fractions, ρ = 7520 kg/m³);
 * a silo of radius 16 r_b, flat bottom at z = 0, orifice 5 r_b, particles leave 10 r_b below it;
 * a linear spring-dashpot with one k_n for every pair and wall, chosen so that Δt = 1e-5 s is
-  t_c/50 of the smallest pair (t_c = π √(m_eff / 2k_n), SPEC §3: k_n = 2.11e5 N/m),
+  t_c/50 of the smallest pair (t_c = π √(m_eff / 2k_n), docs/engine.md: k_n = 2.11e5 N/m),
   e_n = 0.88 for every pair (γ_n from m_eff), k_t = 2/7 k_n, γ_t = 0.1 γ_n, μ = 0.5;
   Verlet skin 0.2 r_min = 1.76 mm;
 * beds of N = 20,000 and 100,000 particles, settled with the orifice closed

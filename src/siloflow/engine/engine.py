@@ -137,7 +137,7 @@ def _as_vectors(name, value, n, width):
 
 
 class Engine:
-    """DEM of polydisperse frictional spheres, optionally inside a silo (SPEC §1–4).
+    """DEM of polydisperse frictional spheres, optionally inside a silo (docs/engine.md).
 
     Parameters (SI units)
     positions           (N, 3) particle centres, m.
@@ -148,7 +148,7 @@ class Engine:
     walls               :class:`Silo` (default: no walls).
     velocities, angular_velocities  (N, 3), default 0;  orientations (N, 4) unit quaternions
                         (scalar first), default identity.
-    dt                  time step, s; default t_c/50 of the fastest contact (SPEC §3).
+    dt                  time step, s; default t_c/50 of the fastest contact (docs/engine.md).
     skin                Verlet skin, m; default 0.2 × the smallest radius.
     gravity             m/s^2.
     threads             CPU threads; default None: chosen while the engine runs, by timing its

@@ -1,6 +1,6 @@
 """Run configuration: a TOML file (or a preset) validated into typed models (SI units).
 
-Every default is the paper's value from SPEC; a preset changes a few of them, a file can start
+Every default is the paper's value; a preset changes a few of them, a file can start
 from a preset (``preset = "small"``) and override any key. Bad input raises :class:`ConfigError`
 with one line naming the key and the value.
 """
@@ -38,7 +38,7 @@ class _Section(BaseModel):
 
 
 class ParticlesConfig(_Section):
-    """N particles of r_b in the gas, reduced to a table of species (SPEC §1, §5)."""
+    """N particles of r_b in the gas, reduced to a table of species (docs/engine.md, docs/experiment.md)."""
     count: int = Field(393_216, gt=0, description="N")
     big_radius: float = Field(R_B, gt=0, description="r_b (m), the gas radius and the largest species")
     species_count: int = Field(7, ge=1, description="species evenly spaced from r_b to smallest_fraction r_b")
@@ -53,7 +53,7 @@ class ParticlesConfig(_Section):
 
 
 class MaterialConfig(_Section):
-    """Contact-law constants (SPEC §2); see :class:`siloflow.Material`."""
+    """Contact-law constants (docs/engine.md); see :class:`siloflow.Material`."""
     contact_model: Literal["linear", "hertz_mindlin"] = Field(
         "linear", description="the paper's linear spring-dashpot, or Hertz–Mindlin (docs/engine.md)")
     youngs_modulus: float = Field(120e9, gt=0, description="Y (Pa)")
@@ -73,7 +73,7 @@ class MaterialConfig(_Section):
 
 
 class SiloConfig(_Section):
-    """Cylinder of radius R_c, bottom plate at z = 0 with an orifice of radius R (SPEC §4), or a
+    """Cylinder of radius R_c, bottom plate at z = 0 with an orifice of radius R (docs/engine.md), or a
     conical hopper from the cylinder down to the orifice."""
     cylinder_radius: float = Field(64 * R_B, gt=0, description="R_c (m)")
     orifice_radius: float = Field(12 * R_B, gt=0, description="R (m)")
@@ -88,7 +88,7 @@ class SiloConfig(_Section):
 
 
 class ProtocolConfig(_Section):
-    """The paper's protocol (SPEC §5): gas, settle, size reduction, settle, discharge."""
+    """The paper's protocol (docs/experiment.md): gas, settle, size reduction, settle, discharge."""
     gas_solid_fraction: float = Field(0.2, gt=0, le=MAX_GAS_SOLID_FRACTION,
                                       description="solid fraction of the initial gas")
     gas_speed: float = Field(0.1, ge=0, description="standard deviation of each initial velocity component (m/s)")
@@ -101,7 +101,7 @@ class ProtocolConfig(_Section):
 
 
 class NumericsConfig(_Section):
-    """Time step (SPEC §3), neighbour skin, gravity, and the device the engine runs on."""
+    """Time step (docs/engine.md), neighbour skin, gravity, and the device the engine runs on."""
     dt: float | None = Field(None, gt=0, description="Δt (s); default dt_fraction × t_c")
     dt_fraction: float = Field(1.0 / 50.0, gt=0)
     skin: float | None = Field(None, gt=0, description="Verlet skin (m); default 0.2 r_min")
@@ -112,7 +112,7 @@ class NumericsConfig(_Section):
 
 
 class MeasurementsConfig(_Section):
-    """Flow measurements (SPEC §6)."""
+    """Flow measurements (docs/experiment.md)."""
     interval: float = Field(0.01, gt=0, description="one row of flow.csv, the W_f bin (s)")
     surface_window: int = Field(5, ge=2, description="rows in the fit of the free-surface height that gives v_s")
     bulk_slab_offset: float = Field(2 * R_B, ge=0, description="top of the φ_bulk slab below the free surface (m)")
@@ -292,7 +292,7 @@ def gas_height(count: int, radius: float, cylinder_radius: float, solid_fraction
     return radius * (1 + GAS_GAP) + (layers - 1) * 2 * radius * (1 + GAS_GAP) + radius
 
 
-# ------------------------------------------------------------------ presets (SPEC §9)
+# ------------------------------------------------------------------ presets (docs/experiment.md)
 PRESETS: dict[str, dict] = {
     "tiny": {
         "particles": {"count": 2000},

@@ -1,5 +1,5 @@
-"""Initial conditions and particle placement: the granular gas (SPEC §5.1), drops on the pile and
-the re-entry of particles that left (reinsert mode, SPEC §4)."""
+"""Initial conditions and particle placement: the granular gas, drops on the pile and
+the re-entry of particles that left (reinsert mode, docs/experiment.md)."""
 
 from __future__ import annotations
 
@@ -45,7 +45,7 @@ def drop_on_pile(positions: np.ndarray, radii: np.ndarray, new_radii: np.ndarray
                  rng: np.random.Generator, z_min: float = 0.0, loose: np.ndarray | None = None,
                  tries: int = 20) -> np.ndarray:
     """Positions for new spheres placed one by one at random (x, y) in the cylinder, each as low
-    as it can be without touching a sphere already there (resting on the pile, SPEC §4 reinsert).
+    as it can be without touching a sphere already there (resting on the pile, docs/experiment.md).
 
     For a new sphere of radius r at (x, y): z = max over pile spheres j with horizontal distance
     d_j < r + r_j of z_j + √((r + r_j)² − d_j²), and at least z_min + r; then 1e-3 r higher.
@@ -84,7 +84,7 @@ def drop_on_pile(positions: np.ndarray, radii: np.ndarray, new_radii: np.ndarray
 
 def reentry_positions(positions, radii, velocities, new_radii, cylinder_radius: float, layer: float,
                       gravity: float, rng: np.random.Generator) -> np.ndarray:
-    """Where particles that left through the outlet re-enter, at rest (reinsert mode, SPEC §4):
+    """Where particles that left through the outlet re-enter, at rest (reinsert mode, docs/experiment.md):
     at (x, y) uniform over the cross-section, resting on the dense bed (:func:`drop_on_pile`).
 
     Loose spheres are not part of the pile: those faster than a free fall over ``layer`` (in

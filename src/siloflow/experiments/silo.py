@@ -1,4 +1,4 @@
-"""The silo experiment: the paper's protocol (SPEC §5) with its measurements (SPEC §6).
+"""The silo experiment: the paper's protocol with its measurements (docs/experiment.md).
 
 A run lives in one directory, described by :class:`siloflow.io.RunDirectory` (config, resolved
 values, settling.csv and flow.csv, snapshots/, checkpoints/, status, summary, log); the run
@@ -435,7 +435,7 @@ class SiloRun:
                 self._checkpoint()
 
     def _reduce_sizes(self) -> None:
-        """Every particle independently gets a species drawn uniformly from the table (SPEC §5.3)."""
+        """Every particle independently gets a species drawn uniformly from the table (docs/experiment.md)."""
         species = self.rng.integers(0, self.species.count, self.engine.n)
         self.engine.set_species(self.engine.ids, species.astype(np.int32))
         counts = np.bincount(species, minlength=self.species.count)
@@ -461,7 +461,7 @@ class SiloRun:
         return 2 * self.config.gas_radius
 
     def _measure(self) -> dict:
-        """One row of flow.csv (SPEC §6)."""
+        """One row of flow.csv (docs/experiment.md)."""
         e, c = self.engine, self.config
         pos, radii, masses = e.positions, e.radii, e.masses
         above = pos[:, 2] >= 0

@@ -1,4 +1,4 @@
-"""The silo's walls: an inner cylinder, a flat bottom plate with a circular orifice (SPEC §4) or a
+"""The silo's walls: an inner cylinder, a flat bottom plate with a circular orifice (docs/engine.md) or a
 conical hopper down to the orifice, and the lid that closes the orifice.
 
 The closest-point functions are plain scalar functions, compiled by each backend like
@@ -182,7 +182,7 @@ class Silo:
     outlet_z          a particle whose centre falls below this height (m) has left the silo and is
                       handed to the caller; None puts it 10 r_b below the orifice (set by the engine).
     hopper_half_angle θ (degrees from the vertical, 0 < θ < 90): a cone joins the cylinder at
-                      z = H = (R_c − R)/tan θ to the orifice; 0 is the flat plate (SPEC §4).
+                      z = H = (R_c − R)/tan θ to the orifice; 0 is the flat plate (docs/engine.md).
     """
 
     cylinder_radius: float | None = None

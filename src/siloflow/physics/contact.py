@@ -1,4 +1,4 @@
-"""The contact law as plain scalar functions (SPEC §2).
+"""The contact law as plain scalar functions (docs/engine.md).
 
 These functions use only arithmetic and :mod:`math`, take and return scalars (tuples), and each
 backend compiles the very same source: ``numba.njit`` for the CPU, ``numba.cuda.jit(device=True)``
@@ -54,11 +54,11 @@ def contact_force(nx, ny, nz, overlap, vrx, vry, vrz, xix, xiy, xiz,
                   k_n, gamma_n, k_t, gamma_t, mu, spring_dt, clamp_normal, spring_cap):
     """Spring-dashpot normal force and tangential spring with Coulomb friction on i.
 
-    Normal (paper eq. 9 with SPEC's reading): F_n = (k_n δ − γ_n v_rel·n) n, optionally clamped
+    Normal (paper eq. 9 as docs/engine.md reads it): F_n = (k_n δ − γ_n v_rel·n) n, optionally clamped
     at zero. Tangential: the stored spring ξ (m) is first rotated into the current tangent plane
     (normal part removed, former length kept), then advanced, ξ ← ξ + v_t spring_dt, with
     v_t = v_rel − (v_rel·n) n; F_t = −k_t ξ − γ_t v_t. Coulomb's cap, without ``spring_cap``
-    (SPEC §2): if |F_t| > μ |F_n|, F_t is scaled to μ |F_n| and ξ reset to −(F_t + γ_t v_t)/k_t so
+    (docs/engine.md): if |F_t| > μ |F_n|, F_t is scaled to μ |F_n| and ξ reset to −(F_t + γ_t v_t)/k_t so
     that the spring agrees with the capped force. With ``spring_cap`` (as LIGGGHTS caps it): if
     the spring's force |k_t ξ| ≥ μ |F_n|, F_t = μ |F_n| along −ξ, undamped, and ξ = −F_t/k_t. The
     second keeps ξ bounded where k_t and γ_t vanish with δ (Hertz–Mindlin: the first would make

@@ -1,4 +1,4 @@
-"""Contact parameters per pair of species and per species and wall (SPEC §2, §3).
+"""Contact parameters per pair of species and per species and wall (docs/engine.md).
 
 Everything a contact needs that depends only on the two bodies is computed here once, so the
 inner loop never evaluates a power or a logarithm.
@@ -18,9 +18,9 @@ from .species import SpeciesTable
 
 @dataclass(frozen=True)
 class Material:
-    """Material and contact-law constants (SI units; defaults are the paper's, SPEC §2).
+    """Material and contact-law constants (SI units; defaults are the paper's, docs/engine.md).
 
-    contact_model       "linear" (the paper's spring-dashpot, SPEC §2) or "hertz_mindlin"
+    contact_model       "linear" (the paper's spring-dashpot, docs/engine.md) or "hertz_mindlin"
                         (:func:`hertz_mindlin_law`).
     youngs_modulus      Y (Pa): of the linearised Hertz stiffness (linear), or of the particles
                         (Hertz–Mindlin; the walls are of the same material).
@@ -91,7 +91,7 @@ class Material:
 
 
 def hertz_linear_stiffness(youngs_modulus, effective_radius, effective_mass, impact_velocity):
-    """Linearised Hertz stiffness (paper eq. 10, written correctly; SPEC §2), N/m.
+    """Linearised Hertz stiffness (paper eq. 10, written correctly; docs/engine.md), N/m.
 
     k_n = 16/15 √R_eff Y (15 m_eff V_c² / (16 √R_eff Y))^(1/5)
     """
@@ -101,7 +101,7 @@ def hertz_linear_stiffness(youngs_modulus, effective_radius, effective_mass, imp
 
 
 def normal_damping(stiffness, effective_mass, restitution):
-    """γ_n = √(4 m_eff k_n) / √(1 + (π / ln e_n)²) in kg/s (paper eq. 11; SPEC §2).
+    """γ_n = √(4 m_eff k_n) / √(1 + (π / ln e_n)²) in kg/s (paper eq. 11; docs/engine.md).
 
     With it a head-on collision of the linear spring-dashpot has restitution exactly e_n;
     e_n = 1 gives γ_n = 0.
@@ -112,7 +112,7 @@ def normal_damping(stiffness, effective_mass, restitution):
 
 
 def collision_time(stiffness, effective_mass):
-    """The paper's contact time t_c = π √(m_eff / (2 k_n)) (s), which sets Δt = t_c/50 (SPEC §3)."""
+    """The paper's contact time t_c = π √(m_eff / (2 k_n)) (s), which sets Δt = t_c/50 (docs/engine.md)."""
     return np.pi * np.sqrt(effective_mass / (2.0 * stiffness))
 
 
@@ -174,7 +174,7 @@ class ContactTable:
     ``pair_law`` (S, S, LAW_COLUMNS) and ``wall_law`` (N_WALLS, S, LAW_COLUMNS), float64, are the
     one table layout both backends read (:func:`siloflow.physics.contact.law_at`), rows of the
     wall table indexed by :mod:`siloflow.geometry.silo`'s wall ids; ``model`` is the contact model
-    id. For a wall contact m_eff = m_i and R_eff = r_i (SPEC §2). The columns are also readable by
+    id. For a wall contact m_eff = m_i and R_eff = r_i (docs/engine.md). The columns are also readable by
     name: ``k_n``, ``gamma_n``, ``k_t``, ``gamma_t``, ``mu`` (S, S) and ``wall_k_n`` … ``wall_mu``.
     """
 
@@ -230,7 +230,7 @@ class ContactTable:
 
     def collision_time(self, include_walls: bool = True) -> float:
         """Smallest contact time over all pairs (and walls), s: t_c = π √(m_eff / (2 k_n)) for the
-        linear law (SPEC §3), the Hertzian time at V_c (:func:`hertz_contact_time`) for
+        linear law (docs/engine.md), the Hertzian time at V_c (:func:`hertz_contact_time`) for
         Hertz–Mindlin."""
         m = self.species.mass
         if self.model == HERTZ_MINDLIN:

@@ -1,4 +1,4 @@
-"""Species table: the radii of the particle types and what follows from them (SPEC §1)."""
+"""Species table: the radii of the particle types and what follows from them (docs/engine.md)."""
 
 from __future__ import annotations
 
@@ -41,7 +41,7 @@ class SpeciesTable:
               smallest_fraction: float = 9.0 / 16.0, density: float = STEEL_DENSITY) -> SpeciesTable:
         """The paper's polydispersity: ``count`` radii evenly spaced from r_b down to 9/16 r_b.
 
-        SPEC §1 resolves the paper's statements (7 types, largest r_b, smallest r_b/2 + r_b/16).
+        docs/engine.md reads the paper's statements as (7 types, largest r_b, smallest r_b/2 + r_b/16).
         """
         if count < 1:
             raise ValueError(f"species count {count!r} must be at least 1")

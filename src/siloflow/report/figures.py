@@ -1,4 +1,4 @@
-"""The paper's Figs. 2-12 (SPEC §8) drawn from a sweep's results with matplotlib.
+"""The paper's Figs. 2-12 (docs/reproduce.md) drawn from a sweep's results with matplotlib.
 
 Each ``figure_N(results)`` returns a :class:`matplotlib.figure.Figure` (no pyplot, no global
 state) whose lines and images carry the plotted arrays: a line's label names its aperture,
