@@ -173,6 +173,35 @@ def test_cli_info_config_and_vtu_export(finished, tmp_path, capsys):
     assert main(["info", str(tmp_path)]) == 2
 
 
+def test_the_packing_criterion_ends_settling_once_surface_and_fraction_hold(finished, tmp_path):
+    """With an energy threshold no bed reaches, each settling phase ends when h_s and φ_bulk have
+    held within their tolerances for the window; the bed it leaves packs as the energy criterion's."""
+    config = micro(protocol={"settle_criterion": "packing", "settle_threshold": 1e-12})
+    run = SiloRun.create(config, tmp_path / "packing")
+    run.run(until="discharge")
+    settling = read_table(tmp_path / "packing" / "settling.csv")
+    _, energy_run, energy_summary = finished
+    reference = read_table(energy_run.files.path / "settling.csv")
+    p = config.protocol
+    for phase in ("settle_monodisperse", "settle_polydisperse"):
+        record = run.state["settling"][phase]
+        assert record["settled"] and record["criterion"] == "packing"
+        ratio = settling["ratio"][settling["phase"] == phase]
+        assert 1e-12 < ratio[-1] < 1e-3  # ended by the packing, in a bed no longer falling
+        assert len(ratio) < np.sum(reference["phase"] == phase)  # sooner than E_kin < 1e-5 E_pot
+        assert record["duration"] >= p.settle_window
+    h_s, _, phi = run._packing(run.engine.positions, run.engine.radii)
+    h_energy, _, phi_energy = energy_run._packing(*_settled_bed(energy_run))
+    assert abs(phi - phi_energy) < 0.02 and abs(h_s - h_energy) < 0.5 * R_B
+
+
+def _settled_bed(run):
+    """Positions and radii of the finished run's bed at the opening (its last settling snapshot)."""
+    snapshot = [s for s in list_snapshots(run.files.path / "snapshots") if s["phase"] == "settle_polydisperse"][-1]
+    bed = read_snapshot(run.files.path / "snapshots", snapshot["index"])
+    return bed.position, bed.radius
+
+
 @pytest.mark.slow
 def test_tiny_preset_reaches_a_steady_flow_where_w_f_and_w_r_agree(tmp_path):
     """The whole tiny preset (about two minutes on two cores): python -m pytest -m slow."""

@@ -94,6 +94,14 @@ class ProtocolConfig(_Section):
     gas_speed: float = Field(0.1, ge=0, description="standard deviation of each initial velocity component (m/s)")
     settle_threshold: float = Field(1e-6, gt=0, description="settled when E_kin < threshold × E_pot")
     settle_max_time: float = Field(10.0, gt=0, description="give up settling after this long (s)")
+    settle_criterion: Literal["energy", "packing"] = Field(
+        "energy", description="energy: settled when E_kin < settle_threshold × E_pot; packing: also settled "
+                              "once h_s and φ_bulk have stopped changing (settle_window) in a bed no longer falling")
+    settle_window: float = Field(0.1, gt=0, description="packing: the span over which h_s and φ_bulk must hold (s)")
+    settle_height_tolerance: float = Field(0.02 * R_B, gt=0,
+                                           description="packing: largest change of h_s over the window (m)")
+    settle_fraction_tolerance: float = Field(1e-3, gt=0,
+                                             description="packing: largest change of φ_bulk over the window")
     discharge_duration: float = Field(5.0, gt=0, description="simulated discharge time (s)")
     outlet_mode: Literal["remove", "reinsert"] = "remove"
     clog_time: float = Field(5.0, gt=0, description="a discharge with no outflow for this long, in t_d = √(2 r_b/g), "
@@ -192,6 +200,11 @@ class Config(_Section):
                             ("protocol.settle_max_time", self.protocol.settle_max_time)):
             if interval > value:  # a phase runs in whole measurement rows: it would be stretched
                 raise ValueError(f"measurements.interval = {interval!r} s is longer than {name} = {value!r} s")
+        window = self.protocol.settle_window
+        if self.protocol.settle_criterion == "packing" and not 2 * interval <= window <= self.protocol.settle_max_time:
+            raise ValueError(f"protocol.settle_window = {window!r} s must hold two rows of measurements.interval = "
+                             f"{interval!r} s and fit in protocol.settle_max_time = "
+                             f"{self.protocol.settle_max_time!r} s")
         snapshots = self.output.snapshot_interval
         if 0 < snapshots < interval:  # snapshots are taken at measurement rows
             raise ValueError(f"output.snapshot_interval = {snapshots!r} s is shorter than measurements.interval = "

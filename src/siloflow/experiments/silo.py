@@ -39,6 +39,8 @@ FLOW_COLUMNS = ("t", "W_f", "W_r", "v_s", "h_s", "h_max", "phi_bulk", "n_in_silo
 SETTLE_COLUMNS = ("t", "phase", "E_kin", "E_rot", "E_pot", "ratio")
 HEADERS = {"settling.csv": ",".join(SETTLE_COLUMNS) + "\n", "flow.csv": ",".join(FLOW_COLUMNS) + "\n"}
 ROW_COUNTERS = {"settling.csv": "settle_rows", "flow.csv": "flow_rows"}
+# The packing criterion waits for E_kin/E_pot below this: a bed above it is still falling or bouncing.
+SETTLE_PACKING_MAX_RATIO = 1e-3
 
 
 class RunError(RuntimeError):
@@ -422,17 +424,46 @@ class SiloRun:
             self.reporter.update(self, phase=phase, time=t, ratio=ratio, threshold=c.settle_threshold,
                                  psps=n * self.row_steps / max(elapsed, 1e-12), n_in_silo=self.engine.n)
             self._status(ratio=ratio)
-            settled = ratio < c.settle_threshold
-            if settled or self.state["row"] >= max_rows:
-                self.state["settling"][phase] = {"settled": bool(settled), "duration": t, "ratio": ratio}
+            by_energy = ratio < c.settle_threshold
+            by_packing = c.settle_criterion == "packing" and self._packing_held(ratio)
+            if by_energy or by_packing or self.state["row"] >= max_rows:
+                settled = by_energy or by_packing
+                record = {"settled": settled, "duration": t, "ratio": ratio,
+                          "criterion": "energy" if by_energy else "packing" if by_packing else None}
+                if c.settle_criterion == "packing":
+                    h_s, phi = self.state["packing"][-1]
+                    record.update(h_s=h_s, phi_bulk=phi)
+                    self.state["packing"] = []
+                self.state["settling"][phase] = record
                 if not settled:
                     self._log(f"{phase}: E_kin/E_pot = {ratio:.3g} still above {c.settle_threshold:g} after "
                               f"protocol.settle_max_time = {c.settle_max_time:g} s; going on")
-                else:
+                elif by_energy:
                     self._log(f"{phase}: settled in {t:.4g} s (E_kin/E_pot = {ratio:.3g})")
+                else:
+                    self._log(f"{phase}: settled in {t:.4g} s by its packing (h_s = {record['h_s']:.5g} m and "
+                              f"φ_bulk = {record['phi_bulk']:.4f} held for {c.settle_window:g} s; "
+                              f"E_kin/E_pot = {ratio:.3g})")
                 return
             if self.state["row"] % self.checkpoint_rows == 0:
                 self._checkpoint()
+
+    def _packing_held(self, ratio: float) -> bool:
+        """Whether the bed's free-surface height h_s and bulk solid fraction φ_bulk have each moved by
+        less than their tolerance over the last ``protocol.settle_window``, in a bed no longer
+        falling (E_kin/E_pot < :data:`SETTLE_PACKING_MAX_RATIO`). The history lives in the run's state,
+        so a resumed run decides as the uninterrupted one."""
+        c = self.config.protocol
+        history = self.state.setdefault("packing", [])
+        e = self.engine
+        h_s, _, phi = self._packing(e.positions, e.radii)
+        history.append([h_s, phi])
+        rows = round(c.settle_window / self.row_time) + 1
+        del history[:-rows]
+        if len(history) < rows or not ratio < SETTLE_PACKING_MAX_RATIO:
+            return False
+        heights, fractions = np.array(history).T
+        return bool(np.ptp(heights) < c.settle_height_tolerance and np.ptp(fractions) < c.settle_fraction_tolerance)
 
     def _reduce_sizes(self) -> None:
         """Every particle independently gets a species drawn uniformly from the table (docs/experiment.md)."""
@@ -460,6 +491,19 @@ class SiloRun:
         """The rings' width and the layers' height of :func:`dense_surface` (m): one largest diameter."""
         return 2 * self.config.gas_radius
 
+    def _packing(self, pos, radii) -> tuple[float, float, float]:
+        """The free surface's mean and highest heights h_s, h_max (m) and the solid fraction φ_bulk
+        of a slab under it (docs/experiment.md)."""
+        c = self.config
+        m = c.measurements
+        h_s, h_max = free_surface(pos, radii, c.silo.cylinder_radius, self.surface_layer)
+        # under the dense surface everywhere: a slab under the mean height would cut the crater
+        edges = ring_edges(c.silo.cylinder_radius, self.surface_layer)
+        z_high = float(dense_surface(pos, radii, edges, self.surface_layer).min()) - m.bulk_slab_offset
+        z_low = max(0.0, z_high - m.bulk_slab_thickness)
+        phi = slab_solid_fraction(pos, radii, c.silo.cylinder_radius, z_low, z_high) if z_high > z_low else 0.0
+        return h_s, h_max, phi
+
     def _measure(self) -> dict:
         """One row of flow.csv (docs/experiment.md)."""
         e, c = self.engine, self.config
@@ -467,13 +511,8 @@ class SiloRun:
         above = pos[:, 2] >= 0
         mass_in = float(masses[above].sum())
         mass_out = e.removed_mass + self.state["reinserted_mass"] + float(masses[~above].sum())
-        h_s, h_max = free_surface(pos, radii, c.silo.cylinder_radius, self.surface_layer)
+        h_s, h_max, phi = self._packing(pos, radii)
         m = c.measurements
-        # under the dense surface everywhere: a slab under the mean height would cut the crater
-        edges = ring_edges(c.silo.cylinder_radius, self.surface_layer)
-        z_high = float(dense_surface(pos, radii, edges, self.surface_layer).min()) - m.bulk_slab_offset
-        z_low = max(0.0, z_high - m.bulk_slab_thickness)
-        phi = slab_solid_fraction(pos, radii, c.silo.cylinder_radius, z_low, z_high) if z_high > z_low else 0.0
         t = (e.steps - self.state["discharge_start_step"]) * e.dt
         surface = self.state["surface"] = (self.state["surface"] + [[t, h_s]])[-m.surface_window:]
         v_s = -fit_slope(*np.array(surface).T) if len(surface) >= 2 else 0.0
