@@ -1,4 +1,4 @@
-"""Command line: ``siloflow run | info | config | export-vtu | cg | reproduce | bench``."""
+"""Command line: ``siloflow run | info | config | export-vtu | cg | reproduce | validate | bench``."""
 
 from __future__ import annotations
 
@@ -348,6 +348,30 @@ def _cmd_reproduce(args) -> int:
     return 0
 
 
+def _cmd_validate(args) -> int:
+    from .report import rebuild, validate
+
+    if args.rebuild is not None:
+        if args.sweeps:
+            raise RunError(f"--rebuild {args.rebuild} reads only the folder; do not pass sweep directories "
+                           f"({args.sweeps[0]})")
+        if args.out is not None:
+            raise RunError(f"--rebuild {args.rebuild} writes into that folder; do not pass --out {args.out}")
+        out = Path(args.rebuild)
+        table = rebuild(out)
+    else:
+        if not args.sweeps:
+            raise RunError("give one or more sweep directories (SWEEP_DIR ...) or --rebuild DIR")
+        out = args.out if args.out is not None else Path("docs/validation")
+        command = ["siloflow", "validate", *map(str, args.sweeps), "--out", str(out)] + (["--force"] if args.force
+                                                                                         else [])
+        table = validate(args.sweeps, out, force=args.force, command=command)
+    print(f"wrote {out / 'convergence.html'}, convergence.json and figures/ ({len(table['sweeps'])} sweep(s): "
+          f"{', '.join(s['name'] for s in table['sweeps'])})")
+    print(table["summary"])
+    return 0
+
+
 def _sizes(value: str) -> list[int]:
     """``20000,100k,1e5`` → [20000, 100000, 100000]."""
     out = []
@@ -561,6 +585,17 @@ def parser() -> argparse.ArgumentParser:
     rep.add_argument("--workers", type=_count("--workers"), help="LocalCluster worker processes (default: one per core)")
     rep.add_argument("--report-only", action="store_true", help="only redraw the figures and report.html")
     rep.set_defaults(func=_cmd_reproduce)
+
+    val = sub.add_parser("validate", help="collect finished sweeps into a small results folder and compare "
+                                          "their findings against the silo's size R_c/R")
+    val.add_argument("sweeps", nargs="*", type=Path, metavar="SWEEP_DIR", help="sweep directories of siloflow "
+                                                                               "reproduce")
+    val.add_argument("--out", type=Path, help="the results folder (default docs/validation); sweeps collected "
+                                              "there before stay and are compared too")
+    val.add_argument("--rebuild", metavar="DIR", help="only rebuild the convergence table, page and figures of "
+                                                      "the results folder DIR from what it holds")
+    val.add_argument("--force", action="store_true", help="replace a sweep collected before under the same name")
+    val.set_defaults(func=_cmd_validate)
 
     bench = sub.add_parser("bench", help="particle-steps per second on the standard silo benchmark "
                                          "(optionally side by side with LIGGGHTS)")
