@@ -312,4 +312,22 @@ def test_the_committed_validation_folder_rebuilds_to_its_committed_table():
     committed = folder / "convergence.json"
     if not committed.is_file():
         pytest.skip("no docs/validation/convergence.json in this checkout")
-    assert convergence_json(build_convergence(collected_sweeps(folder))) == committed.read_text()
+    rebuilt = json.loads(convergence_json(build_convergence(collected_sweeps(folder))))
+    _same(rebuilt, json.loads(committed.read_text()), "convergence.json")
+
+
+def _same(a, b, where: str) -> None:
+    """Value for value: numbers to 1e-9 relative (a fit's last digits may differ between BLAS
+    builds), everything else exactly."""
+    if isinstance(b, dict):
+        assert isinstance(a, dict) and sorted(a) == sorted(b), where
+        for key in b:
+            _same(a[key], b[key], f"{where}.{key}")
+    elif isinstance(b, list):
+        assert isinstance(a, list) and len(a) == len(b), where
+        for k, (x, y) in enumerate(zip(a, b)):
+            _same(x, y, f"{where}[{k}]")
+    elif isinstance(b, float) and not isinstance(b, bool):
+        assert a == pytest.approx(b, rel=1e-9, abs=1e-300), where
+    else:
+        assert a == b, where
