@@ -3,6 +3,7 @@ discharges equal to the full protocol, figures that draw the fields, tables and 
 
 import html
 import json
+import math
 import os
 import shutil
 import signal
@@ -28,6 +29,7 @@ PLAN = """
 preset = "tiny"
 reference_aperture = 4.0
 apertures = [3.5, 4.0]
+remove_apertures = [4.0]
 widths = [0.5, 1.0]
 remove_duration = 0.25
 reinsert_duration = 0.3
@@ -44,6 +46,7 @@ cylinder_radius = 0.109375
 
 [run.protocol]
 settle_threshold = 1e-4
+settle_criterion = "packing"
 clog_time = 2.0
 
 [run.material]
@@ -89,11 +92,14 @@ def test_a_killed_sweep_continues_without_redoing_finished_runs(sweep):
         assert f"{name}: already done" in sweep["output"]
     assert "bed: already done" in sweep["output"]
     plan = sweep["plan"]
-    for a in plan.apertures:
-        for mode in ("remove", "reinsert"):
-            log = (out / "runs" / run_name(a, mode) / "log.txt").read_text()
-            assert log.count("branched from the settled bed") == 1
-            assert (out / "runs" / run_name(a, mode) / "summary.json").exists()
+    assert plan.discharges() == [(3.5, "reinsert"), (4.0, "reinsert"), (4.0, "remove")]
+    assert not (out / "runs" / run_name(3.5, "remove")).exists()
+    for a, mode in plan.discharges():
+        log = (out / "runs" / run_name(a, mode) / "log.txt").read_text()
+        assert log.count("branched from the settled bed") == 1
+        assert (out / "runs" / run_name(a, mode) / "summary.json").exists()
+    settling = json.loads((out / "runs" / run_name(4.0, "remove") / "summary.json").read_text())["settling"]
+    assert [s["settled"] and s["criterion"] in ("packing", "energy") for s in settling.values()] == [True, True]
     for a, w in plan.field_tasks():
         assert (out / "fields" / fields_name(a, w)).exists()
     for number in FIGURES:
@@ -149,7 +155,8 @@ def test_figures_draw_the_fields_they_name(sweep):
     d = 2 * R_B
     # Fig. 2: W_f (symbols) and W_r (lines) of flow.csv against t/t_d
     lines = _lines(FIGURES[2](results))
-    for a in results.apertures:
+    assert sorted(a for a in results.apertures if (a, "remove") in results.flow) == [4.0]
+    for a in [4.0]:
         flow = read_table(sweep["out"] / "runs" / run_name(a, "remove") / "flow.csv")
         line = lines[f"R = {a:g} r_b W_r"]
         np.testing.assert_allclose(line.get_xdata(), flow["t"] / np.sqrt(2 * R_B / 10))
@@ -232,7 +239,10 @@ def test_tables_hold_the_summaries_and_the_orifice_values(sweep):
     computed = tables(results)
     for row in computed["apertures"]:
         a = row["aperture"]
-        remove = json.loads((out / "runs" / run_name(a, "remove") / "summary.json").read_text())["flow"]
+        removed = out / "runs" / run_name(a, "remove") / "summary.json"
+        remove = json.loads(removed.read_text())["flow"] if removed.exists() else {}
+        if not removed.exists():  # W_r and φ_bulk from remove runs only; W_f also from the reinsert run
+            assert math.isnan(row["W_r"]) and math.isnan(row["phi_bulk"]) and math.isfinite(row["W_f_reinsert"])
         if remove.get("steady"):
             assert row["W_f"] == remove["W_f"]["mean"] and row["W_r"] == remove["W_r"]["mean"]
         ds = xr.open_dataset(out / "fields" / fields_name(a, results.fine_width))
@@ -300,6 +310,7 @@ def test_plans_and_their_errors(tmp_path):
     for changes, message in (({"apertures": [4.0, 12.5]}, "aperture 12.5 r_b does not fit"),
                              ({"widths": [-1.0]}, "widths = \\[-1.0\\]"),
                              ({"remove_duration": 0}, "remove_duration = 0"),
+                             ({"remove_apertures": [5.0]}, "remove_apertures: 5.0 r_b is not one of the apertures"),
                              ({"run": {"particles": {"count": -3}}}, "particles.count = -3")):
         with pytest.raises(PlanError, match=message) as error:
             make_plan("tiny", **changes)
@@ -376,7 +387,7 @@ def test_each_finding_is_computed_from_the_tables_and_fields_it_names(sweep):
         assert f["figure"] and (f["verdict"] == F.UNMEASURABLE) == ("reason" in f), f
     fine = results.fine_width
     flows = {a: json.loads((out / "runs" / run_name(a, m) / "summary.json").read_text())["flow"]
-             for a in plan.apertures for m in ("remove",)}
+             for a, m in plan.discharges() if m == "remove"}
     relative = [f["W_r"]["mean"] / f["W_f"]["mean"] - 1 for f in flows.values()
                 if f.get("steady") and f["W_r_stationary"]]
     if relative:
@@ -426,7 +437,8 @@ def test_a_clogged_aperture_is_reported_and_left_out_while_the_others_finish(swe
     out, plan = tmp_path / "clog", sweep["plan"]
     shutil.copytree(sweep["out"] / "runs", out / "runs", ignore=shutil.ignore_patterns(run_name(4.0, "reinsert")))
     plan_path = tmp_path / "plan.toml"
-    plan_path.write_text(PLAN.replace("apertures = [3.5, 4.0]", "apertures = [0.6, 3.5, 4.0]"))
+    plan_path.write_text(PLAN.replace("apertures = [3.5, 4.0]", "apertures = [0.6, 3.5, 4.0]")
+                         .replace("remove_apertures = [4.0]", "remove_apertures = [0.6, 4.0]"))
     assert main(["reproduce", "--plan", str(plan_path), "--out", str(out), "--workers", "2"]) == 0
     printed = capsys.readouterr().out
     t_d = np.sqrt(2 * R_B / 10.0)

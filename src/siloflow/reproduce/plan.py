@@ -36,6 +36,9 @@ class Plan(BaseModel):
     run: dict = Field(default_factory=dict, description="run config keys over run_preset (as in a run's TOML)")
     reference_aperture: float = Field(gt=0, description="R standing for the paper's 12 r_b (r_b)")
     apertures: list[float] = Field(min_length=1, description="orifice radii of the sweep (r_b)")
+    remove_apertures: list[float] | None = Field(
+        None, min_length=1, description="the apertures that also get a remove-mode discharge (r_b; default all): "
+                                        "W_r, φ_bulk and Fig. 2 come from them, W_f from the reinsert runs")
     widths: list[float] = Field([0.5, 1.0, 2.0], min_length=1,
                                 description="coarse-graining widths w (r_b), in the kernel's convention")
     kernel: Literal["paper-gaussian", "gaussian"] = Field(
@@ -49,9 +52,11 @@ class Plan(BaseModel):
     grid: str = Field("rz", description="coarse-graining grid (see siloflow cg --grid)")
     blocks: int = Field(5, ge=2, description="blocks of the time averages' uncertainties")
 
-    @field_validator("apertures", "widths")
+    @field_validator("apertures", "widths", "remove_apertures")
     @classmethod
     def _positive(cls, values):
+        if values is None:
+            return None
         bad = [v for v in values if not v > 0]
         if bad:
             raise ValueError(f"{bad[0]!r} is not a positive length (in r_b)")
@@ -64,6 +69,10 @@ class Plan(BaseModel):
         too_big = [a for a in self.apertures if a >= cylinder]
         if too_big:
             raise ValueError(f"aperture {too_big[0]!r} r_b does not fit in the silo (R_c = {cylinder:g} r_b)")
+        stray = [a for a in self.remove_apertures or [] if a not in self.apertures]
+        if stray:
+            raise ValueError(f"remove_apertures: {stray[0]!r} r_b is not one of the apertures {self.apertures} "
+                             "(set remove_apertures in a plan file beside them)")
         return self
 
     # ------------------------------------------------------------------ derived
@@ -82,6 +91,12 @@ class Plan(BaseModel):
                                                                     radius[-1])]
         nearest = [min(self.apertures, key=lambda a: abs(a - w)) for w in wanted]
         return list(dict.fromkeys(nearest))
+
+    def discharges(self) -> list[tuple[float, str]]:
+        """(aperture, outlet mode) of every discharge: reinsert for every aperture, remove for
+        ``remove_apertures``."""
+        removed = self.apertures if self.remove_apertures is None else self.remove_apertures
+        return [(a, mode) for a in self.apertures for mode in ("reinsert", "remove") if mode == "reinsert" or a in removed]
 
     def field_tasks(self) -> list[tuple[float, float]]:
         """(aperture, width) of every coarse-graining: the finest width for every aperture (Figs.
@@ -152,6 +167,25 @@ PLANS: dict[str, dict] = {
         "run_preset": "tiny",
         "run": {"particles": {"count": 12_000}, "silo": {"cylinder_radius": 16 / 64}},
         "reference_aperture": 8.0, "apertures": sorted(set(_triplet(8.0) + [4.0, 5.5, 7.0])),
+        "widths": [0.5, 1.0, 2.0],
+        "remove_duration": 1.2, "reinsert_duration": 1.2, "snapshot_interval": 0.025,
+    },
+    # medium's bed and apertures in wider silos, for the findings against R_c/R: R_c = 24 r_b
+    # (24,000 particles) and 32 r_b (42,000), beds about 50 r_b tall (medium's is 56 r_b). The
+    # apertures are medium's triplet standing for 12 r_b, 12 r_m, 12 r_s; in these silos R_c/R is
+    # 3-5.3 and 4-7.1 (the paper's 5.3-9.5). One remove run, at the reference aperture, gives W_r
+    # and φ_bulk; W_f comes from every reinsert run.
+    "rc24": {
+        "run_preset": "tiny",
+        "run": {"particles": {"count": 24_000}, "silo": {"cylinder_radius": 24 / 64}},
+        "reference_aperture": 8.0, "apertures": _triplet(8.0), "remove_apertures": [8.0],
+        "widths": [0.5, 1.0, 2.0],
+        "remove_duration": 1.2, "reinsert_duration": 1.2, "snapshot_interval": 0.025,
+    },
+    "rc32": {
+        "run_preset": "tiny",
+        "run": {"particles": {"count": 42_000}, "silo": {"cylinder_radius": 32 / 64}},
+        "reference_aperture": 8.0, "apertures": _triplet(8.0), "remove_apertures": [8.0],
         "widths": [0.5, 1.0, 2.0],
         "remove_duration": 1.2, "reinsert_duration": 1.2, "snapshot_interval": 0.025,
     },

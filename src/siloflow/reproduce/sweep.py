@@ -81,8 +81,7 @@ def manifest(plan: Plan) -> dict:
             "big_radius": config.particles.big_radius, "species_radius": list(species.radius),
             "density": species.density, "gravity": config.numerics.gravity,
             "cylinder_radius": config.silo.cylinder_radius, "particles": config.particles.count,
-            "runs": [{"aperture": a, "mode": mode, "path": f"runs/{run_name(a, mode)}"}
-                     for a in plan.apertures for mode in ("remove", "reinsert")],
+            "runs": [{"aperture": a, "mode": mode, "path": f"runs/{run_name(a, mode)}"} for a, mode in plan.discharges()],
             "fields": [{"aperture": a, "width": w, "path": f"fields/{fields_name(a, w)}"}
                        for a, w in plan.field_tasks()]}
 
@@ -120,10 +119,9 @@ def run_sweep(plan: Plan, out: str | Path, scheduler: str | None = None, workers
 
         futures["bed"] = client.submit(settle_bed, plan, runs / "bed", cores if scheduler is None else None,
                                        key="bed", pure=False)
-        for a in plan.apertures:
-            for mode in ("reinsert", "remove"):
-                submit(run_name(a, mode), discharge, plan, runs / "bed", runs / run_name(a, mode), a, mode, threads,
-                       needs="bed")
+        for a, mode in plan.discharges():
+            submit(run_name(a, mode), discharge, plan, runs / "bed", runs / run_name(a, mode), a, mode, threads,
+                   needs="bed")
         for a, w in plan.field_tasks():
             submit(fields_name(a, w), coarse_grain, runs / run_name(a, "reinsert"), fields / fields_name(a, w),
                    w * r_b, plan.grid, plan.blocks, threads, plan.kernel, plan.kinetic, needs=run_name(a, "reinsert"))
