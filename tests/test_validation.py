@@ -223,8 +223,8 @@ def test_validate_collects_the_sweeps_and_a_rebuild_gives_the_same_table(two_swe
     assert "3b" in printed
     for name, sweep in (("big", big), ("small", small)):
         folder = out / name
-        for file in ("tables.json", "report.html", "plan.toml", "sweep.json", "figures/figure_2.png",
-                     "figures/figure_2.svg"):
+        assert not (out / name / "figures").exists()  # report.html holds them
+        for file in ("tables.json", "report.html", "plan.toml", "sweep.json"):
             assert (folder / file).read_bytes() == (sweep / file).read_bytes(), file
         assert sorted(p.relative_to(folder).as_posix() for p in folder.glob("runs/*/summary.json")) == \
             sorted(p.relative_to(sweep).as_posix() for p in sweep.glob("runs/*/summary.json"))

@@ -4,7 +4,8 @@
     DIR/convergence.json          the convergence table (:mod:`.convergence`)
     DIR/convergence.html          the page: summary, table, figures
     DIR/figures/convergence_<g>.png|svg   each group of findings against R_c/R
-    DIR/<sweep>/tables.json, report.html, plan.toml, sweep.json, figures/   the sweep's report
+    DIR/<sweep>/tables.json, report.html, plan.toml, sweep.json   the sweep's report (its figures
+                                  are in report.html, not copied again)
     DIR/<sweep>/runs/<run>/summary.json   each discharge's summary
     DIR/<sweep>/profiles/<fields>-axis.csv, -orifice.csv   profiles of the main fields
     DIR/<sweep>/provenance.json   versions, commit, the command lines
@@ -220,9 +221,6 @@ def _assemble(sweep: Path, staging: Path, name: str, tables, command) -> None:
     for file in COPIED:
         if (sweep / file).is_file():
             _put(staging / file, (sweep / file).read_bytes())
-    for figure in sorted((sweep / "figures").glob("*")) if (sweep / "figures").is_dir() else []:
-        if figure.suffix in (".png", ".svg") and figure.is_file():
-            _put(staging / "figures" / figure.name, figure.read_bytes())
     manifest = tables.manifest
     for run in manifest.get("runs", []):
         summary = sweep / run["path"] / "summary.json"
