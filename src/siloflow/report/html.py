@@ -15,6 +15,7 @@ from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 
 from ..analysis import findings as F
+from ..io.durable import write_atomic
 from ..io.rundir import RunDirectory
 from .figures import CAPTIONS, FIGURES
 from .results import SweepResults, load_results, tables
@@ -196,9 +197,7 @@ def build_report(directory: str | Path, failed: dict | None = None) -> Path:
               "<h2>Versions</h2>", _table(["", ""], [[html.escape(k), html.escape(str(v))] for k, v in versions.items()]),
               "</body></html>"]
     path = directory / "report.html"
-    tmp = path.with_name("report.html.tmp")
-    tmp.write_text("\n".join(parts))
-    os.replace(tmp, path)
+    write_atomic(path, "\n".join(parts).encode())
     return path
 
 

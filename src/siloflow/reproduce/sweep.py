@@ -25,6 +25,7 @@ from typing import Callable
 
 import numba
 
+from ..io.durable import write_atomic
 from .plan import Plan, PlanError, fields_name, make_plan, run_name
 from .tasks import coarse_grain, discharge, settle_bed
 
@@ -67,9 +68,7 @@ def prepare(plan: Plan, out: str | Path) -> Path:
 
 
 def _write(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+    write_atomic(path, text.encode())
 
 
 def manifest(plan: Plan) -> dict:

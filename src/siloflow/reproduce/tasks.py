@@ -45,7 +45,7 @@ def settle_bed(plan: Plan, directory: str | Path, threads: int | None = None) ->
 
 
 def discharge(plan: Plan, bed: str | Path, directory: str | Path, aperture: float, mode: str,
-              threads: int | None = None, _after=None) -> dict:
+              threads: int | None = None, _after: object = None) -> dict:
     """One discharge from the settled bed with orifice radius ``aperture`` (r_b) in ``mode``
     ("remove" or "reinsert"); returns its summary. ``_after`` only orders the task after the bed's."""
     files = RunDirectory(directory)
@@ -62,7 +62,7 @@ def discharge(plan: Plan, bed: str | Path, directory: str | Path, aperture: floa
         files.move_aside()  # a branch interrupted before its first checkpoint: start it again
         run = SiloRun.branch(bed, config, directory, threads=threads)
     summary = run.run()
-    return {**summary, "task": directory.name, "skipped": False, "task_time": time.perf_counter() - start}
+    return {**summary, "task": files.path.name, "skipped": False, "task_time": time.perf_counter() - start}
 
 
 def _made_as(path: Path, kernel, kinetic: str) -> bool:
@@ -79,7 +79,7 @@ def _made_as(path: Path, kernel, kinetic: str) -> bool:
 
 def coarse_grain(run_directory: str | Path, path: str | Path, width: float, grid: str = "rz", blocks: int = 5,
                  threads: int | None = None, kernel: str = "paper-gaussian", kinetic: str = "instantaneous",
-                 _after=None) -> dict:
+                 _after: object = None) -> dict:
     """Time-averaged fields of a discharge's steady window (the whole discharge after its first
     quarter when no steady window was found) with the kernel ``kernel`` of width ``width`` (m, in
     the kernel's convention) and the kinetic stresses by ``kinetic``, to ``path``; nothing for a
