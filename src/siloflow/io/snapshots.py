@@ -192,13 +192,6 @@ class SnapshotSeries:
     def exists(self) -> bool:
         return self.path.exists()
 
-    def _files(self) -> list[Path]:
-        if self.path.is_dir():
-            return [self.path / f"{k:06d}.h5" for k in _indices(self.path)]
-        if not self.path.exists():
-            raise ValueError(f"{self.path} does not exist")
-        return [self.path]
-
     def _groups(self):
         """(index, file, group name) of every snapshot, by index. In a series directory the file
         name gives them (nothing is opened); a single file is checked and listed."""

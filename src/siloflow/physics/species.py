@@ -51,10 +51,6 @@ class SpeciesTable:
             return cls((big_radius,), density)
         return cls(tuple(np.linspace(big_radius, smallest_fraction * big_radius, count)), density)
 
-    @classmethod
-    def monodisperse(cls, radius: float = PAPER_BIG_RADIUS, density: float = STEEL_DENSITY) -> SpeciesTable:
-        return cls((radius,), density)
-
     @property
     def count(self) -> int:
         return len(self.radius)
