@@ -12,7 +12,8 @@ from test_engine import settling_silo
 
 import siloflow as sf
 from siloflow._threading import ENDLESS_SPIN, SPIN, available_cores, cgroup_cpu_limit, spin_from_environment
-from siloflow.engine.tuning import MAX_EXPLOIT_SECONDS, PASSES, ThreadTuner, candidate_counts
+from siloflow.engine.tuning import (EXPLOIT_SECONDS, MAX_EXPLOIT_SECONDS, MIN_TRIAL_STEPS, PASSES, ThreadTuner,
+                                    candidate_counts)
 
 
 def drive(tuner, rate, n, wall_seconds, chunk=1000, start=0.0):
@@ -121,9 +122,25 @@ def test_tuner_keeps_all_cores_when_there_is_no_clear_winner():
 
 
 def test_one_core_means_no_trials():
-    tuner = ThreadTuner(1)
-    by_threads, _ = drive(tuner, lambda t, s: 5e6, 2000, 20.0)
+    """One core leaves nothing to compare: no warm-up, no trials, only exploitation segments, each
+    (after the first, before any rate is known) EXPLOIT_SECONDS long."""
+    segments = []
+
+    class Recording(ThreadTuner):  # keeps every segment as it starts
+        def plan(self, n):
+            starts = self._segment is None
+            out = super().plan(n)
+            if starts:
+                segments.append(self._segment)
+            return out
+
+    rate, n = 5e6, 2000
+    by_threads, steps = drive(Recording(1), lambda t, s: rate, n, 20.0)
     assert list(by_threads) == [1]
+    assert [s.trial for s in segments] == [False] * len(segments)
+    assert segments[0].steps == MIN_TRIAL_STEPS
+    assert [s.steps for s in segments[1:]] == [int(EXPLOIT_SECONDS * rate / n)] * (len(segments) - 1)
+    assert steps > 0.99 * 20.0 * rate / n
 
 
 def test_resident_memory_stays_flat_on_all_threads(rng):
