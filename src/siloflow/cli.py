@@ -424,8 +424,10 @@ def _bench_summary(r: dict) -> str:
 
 
 def _cmd_bench(args) -> int:
-    from .bench import liggghts, ratios, run_bench
+    from .bench import check_size, liggghts, ratios, run_bench
 
+    for n in args.sizes:  # before the table's header: a size that cannot fit is one line
+        check_size(n)
     peer = args.peer
     if peer:
         try:

@@ -3,11 +3,12 @@ side by side (:mod:`.timing`, :mod:`.liggghts`). It drives the engine like the e
 and is used by nothing else in the package."""
 
 from .liggghts import PeerFailed, PeerMissing, compare_hopper, find_liggghts, run_liggghts
-from .problem import (BLOCK, PHASES, SIZES, Bed, BenchProblem, benchmark_beds, default_cache, discharging_bed,
-                      hopper_bed, hopper_problem, lattice_in_cylinder, settle, settled_bed, stacked_blocks)
+from .problem import (BLOCK, PHASES, SIZES, Bed, BenchProblem, benchmark_beds, check_size, default_cache,
+                      discharging_bed, hopper_bed, hopper_problem, lattice_in_cylinder, settle, settled_bed,
+                      stacked_blocks)
 from .timing import ratios, run_bench, run_siloflow, time_steps, variant
 
-__all__ = ["BLOCK", "PHASES", "SIZES", "Bed", "BenchProblem", "benchmark_beds", "default_cache", "discharging_bed",
-           "hopper_bed", "hopper_problem", "lattice_in_cylinder", "settle", "settled_bed", "stacked_blocks",
+__all__ = ["BLOCK", "PHASES", "SIZES", "Bed", "BenchProblem", "benchmark_beds", "check_size", "default_cache",
+           "discharging_bed", "hopper_bed", "hopper_problem", "lattice_in_cylinder", "settle", "settled_bed", "stacked_blocks",
            "PeerFailed", "PeerMissing", "compare_hopper", "find_liggghts", "run_liggghts", "ratios", "run_bench",
            "run_siloflow", "time_steps", "variant"]

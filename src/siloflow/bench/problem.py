@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from ..engine import Engine
+from ..engine.state import estimate_bytes
 from ..geometry import Silo
 from ..physics import Material, SpeciesTable
 from ..physics.parameters import ContactTable
@@ -173,6 +174,21 @@ def _stamp(seed: int, *more: float) -> np.ndarray:
     return np.array([problem.material.normal_stiffness, problem.walls.cylinder_radius, seed, *more])
 
 
+def check_size(n) -> None:
+    """Refuse a benchmark size that is not a whole number of particles ≥ 1, or whose engine
+    arrays (:func:`siloflow.engine.state.estimate_bytes`) and beds (positions, radii, velocities
+    and angular velocities of two phases: 2 × 80 bytes per particle) would not fit in memory."""
+    from ..experiments.config import physical_memory
+
+    if isinstance(n, bool) or int(n) != n or n < 1:
+        raise ValueError(f"bench: size {n!r} must be a positive number of particles")
+    need = estimate_bytes(int(n)) + 2 * 80 * int(n)
+    have = physical_memory()
+    if need > have:
+        raise ValueError(f"bench: size {int(n):,} needs about {need / 2**30:.3g} GiB, this machine has "
+                         f"{have / 2**30:.3g} GiB")
+
+
 def settled_bed(n: int, cache: Path | None = None, seed: int = 1, threads: int | None = None, log=None,
                 device: str = "cpu") -> Bed:
     """A settled N-particle bed of the benchmark (at rest, orifice closed), made once and cached.
@@ -183,8 +199,7 @@ def settled_bed(n: int, cache: Path | None = None, seed: int = 1, threads: int |
     0.5 s). The file also records k_n and the seed; a cached bed of another problem is remade.
     ``device``: where the settling runs (the bed does not depend on it beyond rounding).
     """
-    if n < 1:
-        raise ValueError(f"bench: size {n} must be a positive number of particles")
+    check_size(n)
     problem = BenchProblem.standard()
     cache = Path(cache) if cache is not None else default_cache()
     path = cache / "bench" / f"bed-{n}-seed{seed}.npz"

@@ -14,7 +14,7 @@ import numpy as np
 
 from ..engine import Engine, resolve_device
 from . import liggghts
-from .problem import PHASES, SIZES, Bed, BenchProblem, benchmark_beds
+from .problem import PHASES, SIZES, Bed, BenchProblem, benchmark_beds, check_size
 
 
 def _kinetic(engine: Engine) -> float:
@@ -86,6 +86,8 @@ def run_bench(sizes=SIZES, steps: int = 2000, threads=(), peer: str | None = Non
         raise ValueError("bench: nothing to time (no fixed thread count and not tuned)")
     if peer not in (None, "liggghts"):
         raise ValueError(f"bench: peer {peer!r} is not known (liggghts)")
+    for n in sizes:  # before any bed is made: a size that cannot fit would only exhaust the memory
+        check_size(n)
     device = resolve_device(device)
     if peer:
         liggghts.find_liggghts()

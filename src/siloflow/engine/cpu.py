@@ -479,12 +479,23 @@ def _bounds_loop(pos, n):
     return lo0, lo1, lo2, hi0, hi1, hi2
 
 
+@_jit
+def _cell_index(x, cells):
+    """int(x) clamped to 0 … cells − 1 (a value not finite goes to cell 0): x ≥ 0 for every centre
+    inside the box, so the clamp changes no cell of a sound state."""
+    if not x >= 0.0:
+        return 0
+    if x >= cells - 1:
+        return cells - 1
+    return int(x)
+
+
 @_parallel
 def _cell_loop(pos, cell_of, ids, slot_of, drop, n, lo0, lo1, lo2, inv_h, nx, ny, nz):
     for i in prange(n):
-        cx = min(int((pos[i, 0] - lo0) * inv_h), nx - 1)
-        cy = min(int((pos[i, 1] - lo1) * inv_h), ny - 1)
-        cz = min(int((pos[i, 2] - lo2) * inv_h), nz - 1)
+        cx = _cell_index((pos[i, 0] - lo0) * inv_h, nx)
+        cy = _cell_index((pos[i, 1] - lo1) * inv_h, ny)
+        cz = _cell_index((pos[i, 2] - lo2) * inv_h, nz)
         cell_of[i] = (cz * ny + cy) * nx + cx
         if drop and slot_of[ids[i]] != i:  # removed: a cell past the last one
             cell_of[i] = nx * ny * nz
@@ -609,6 +620,10 @@ def rebuild(st, p, n, drop=False):
     it was, and the list must be rebuilt after growing it.
     """
     lo0, lo1, lo2, hi0, hi1, hi2 = _bounds_loop(st.pos, n)
+    if not (math.isfinite(hi0 - lo0) and math.isfinite(hi1 - lo1) and math.isfinite(hi2 - lo2)):
+        # no particle (the box is inf … −inf), or a centre not finite (refused by the engine): one
+        # cell at the origin, so that every cell index below is in range
+        lo0 = lo1 = lo2 = hi0 = hi1 = hi2 = 0.0
     max_cells = st.cell_fill.shape[0]
     h = p.cell_size
     # a far outlier: coarser cells instead of a bigger table (sizes compared as floats, so that no

@@ -154,7 +154,6 @@ class Engine:
     threads             CPU threads; default None: chosen while the engine runs, by timing its
                         steps on 1 … all cores (:mod:`siloflow.engine.tuning`). The results do
                         not depend on the thread count.
-    force_dt            allow dt > t_c/5.
     neighbour_capacity  initial neighbour slots per particle (each with its contact-spring slot);
                         grows by itself when a particle needs more. The GPU's rows list every
                         neighbour (not only the higher ids) and start with twice as many.
@@ -162,10 +161,14 @@ class Engine:
     device              "cpu" (default), "gpu" (numba-cuda; the state stays on the GPU and only
                         what is read comes back) or "auto" (the GPU when one is visible).
     health_checks       refuse a state in which particles overlap by more than
-                        MAX_OVERLAP_FRACTION of the smaller radius or a centre lies beyond R_c +
-                        2 r_max, and stop stepping (NumericalError) when a centre gets there (see
-                        :meth:`check_health`). False only for synthetic states such as the kernel
-                        tests' dense packings; values that are not finite are always refused.
+                        MAX_OVERLAP_FRACTION of the smaller radius or a centre lies outside the
+                        silo (beyond the cylinder or the cone, or below the closed bottom), and
+                        stop stepping (NumericalError) when a centre gets beyond R_c + 2 r_max or a
+                        particle goes through a closed wall (see :meth:`check_health`). False only
+                        for synthetic states such as the kernel tests' dense packings; values that
+                        are not finite are always refused.
+    force_dt            allow dt > t_c/5, and a gravity with g Δt² > MAX_GRAVITY_STEP r_min
+                        (:meth:`siloflow.ContactTable.gravity_problem`).
 
     Every array read from the engine is in ascending id order. The CPU and GPU backends compile
     the same contact law (:mod:`siloflow.physics.contact`) and agree to rounding; on either device
@@ -180,6 +183,9 @@ class Engine:
         device = resolve_device(device)
         self._setup(positions, species, radii, species_table, material, walls, velocities, angular_velocities,
                     orientations, dt, skin, gravity, threads, force_dt, neighbour_capacity, ids, health_checks)
+        if self.health_checks and (problem := self._outside_walls(self._arrays.ids[: self._n],
+                                                                  self._arrays.pos[: self._n], at_start=True)):
+            raise ValueError(f"positions: {problem}")
         self._start(device, np.zeros((0, 2), np.int64), np.zeros((0, 3)), int(neighbour_capacity))
         self._forces(update_history=False)
         problem = self._health(running=False)
@@ -188,22 +194,23 @@ class Engine:
 
     def _setup(self, positions, species, radii, species_table, material, walls, velocities, angular_velocities,
                orientations, dt, skin, gravity, threads, force_dt, neighbour_capacity, ids, health_checks):
-        """Check the input and fill the host arrays (the backend is made from them by _start)."""
+        """Check the input and fill the host arrays (the backend is made from them by _start). An
+        empty state (N = 0) is accepted only from :meth:`from_state` (``force_dt``)."""
         pos = np.asarray(positions, dtype=np.float64)
-        if pos.ndim != 2 or pos.shape[1] != 3 or pos.shape[0] == 0:
+        if pos.ndim != 2 or pos.shape[1] != 3 or (pos.shape[0] == 0 and not force_dt):
             raise ValueError(f"positions: shape {pos.shape} should be (N, 3) with N >= 1")
         n = pos.shape[0]
         pos = _as_vectors("positions", pos, n, 3)
         if (species is None) == (radii is None):
             raise ValueError("give exactly one of species= (indices) or radii= (m)")
         if radii is not None:
-            radii = np.asarray(radii, dtype=np.float64).reshape(-1)
+            radii = np.asarray(radii, dtype=np.float64)
             if radii.shape != (n,):
                 raise ValueError(f"radii: shape {radii.shape} should be ({n},)")
+            bad = radii[~(np.isfinite(radii) & (radii > 0))]
+            if bad.size:
+                raise ValueError(f"radii: value {float(bad[0])!r} must be positive (m)")
             if species_table is None:
-                bad = radii[~(np.isfinite(radii) & (radii > 0))]
-                if bad.size:
-                    raise ValueError(f"radii: value {float(bad[0])} must be positive")
                 species_table = SpeciesTable(tuple(np.unique(radii)[::-1]))
             species = species_table.index_of(radii)
         elif species_table is None:
@@ -211,7 +218,7 @@ class Engine:
         species = np.asarray(species)
         if species.shape != (n,) or not np.issubdtype(species.dtype, np.integer):
             raise ValueError(f"species: shape {species.shape} and dtype {species.dtype} should be ({n},) integers")
-        if species.min() < 0 or species.max() >= species_table.count:
+        if n and (species.min() < 0 or species.max() >= species_table.count):
             bad = species[(species < 0) | (species >= species_table.count)][0]
             raise ValueError(f"species: index {int(bad)} is not in the table of {species_table.count} species")
 
@@ -221,22 +228,32 @@ class Engine:
         self.walls = walls if walls is not None else Silo.none()
         if dt is None:
             dt = self.table.time_step()
-        for message in self.table.check_time_step(float(dt), force=force_dt):
+        try:
+            dt = float(dt)
+        except (TypeError, ValueError):
+            raise ValueError(f"dt = {dt!r} must be a time step in seconds") from None
+        for message in self.table.check_time_step(dt, force=force_dt):
             warnings.warn(message, stacklevel=3)
         r_min = min(species_table.radius)
         r_max = max(species_table.radius)
         skin = 0.2 * r_min if skin is None else float(skin)
         if not (math.isfinite(skin) and skin > 0):
             raise ValueError(f"skin = {skin!r} must be positive (m)")
-        g = tuple(float(x) for x in gravity)
+        try:
+            g = tuple(float(x) for x in gravity)
+        except (TypeError, ValueError):
+            g = ()
         if len(g) != 3 or not all(math.isfinite(x) for x in g):
             raise ValueError(f"gravity = {gravity!r} must be three finite numbers (m/s^2)")
+        if not force_dt and (problem := self.table.gravity_problem(math.hypot(*g), dt)):
+            raise ValueError(f"gravity = {gravity!r}: {problem} (pass force_dt=True to run anyway)")
         if threads is not None and not (1 <= int(threads) <= numba.config.NUMBA_NUM_THREADS):
             raise ValueError(f"threads = {threads!r} must be between 1 and {numba.config.NUMBA_NUM_THREADS}")
         self.threads = None if threads is None else int(threads)
         self.thread_steps: dict[int, int] = {}  # CPU steps run on each thread count
         self._r_max = r_max
         self.health_checks = bool(health_checks)
+        self._orifice_was_open = False  # since the last health check (see _plate_closed)
         self._base_params = dict(
             radius=species_table.radii, mass=species_table.mass, inv_mass=1.0 / species_table.mass,
             inv_inertia=1.0 / species_table.inertia, model=self.table.model, pair_law=self.table.pair_law,
@@ -244,15 +261,19 @@ class Engine:
             dt=float(dt), skin=skin, cell_size=2.0 * r_max + skin, clamp_normal=bool(material.clamp_normal))
         self._set_walls(self.walls)
 
-        if int(neighbour_capacity) != neighbour_capacity or neighbour_capacity < 1:
+        try:
+            whole = int(neighbour_capacity) == neighbour_capacity
+        except (TypeError, ValueError, OverflowError):  # NaN, inf, not a number
+            whole = False
+        if not whole or neighbour_capacity < 1:
             raise ValueError(f"neighbour_capacity = {neighbour_capacity!r} must be a positive integer")
         if ids is None:
             ids = np.arange(n)
         ids = np.asarray(ids)
-        if ids.shape != (n,) or not np.issubdtype(ids.dtype, np.integer) or ids.min() < 0 \
+        if ids.shape != (n,) or not np.issubdtype(ids.dtype, np.integer) or (n and ids.min() < 0) \
                 or np.unique(ids).size != n:
             raise ValueError(f"ids: {n} distinct non-negative integers are needed")
-        self._arrays = allocate(capacity=n, n_ids=int(ids.max()) + 1, nbr_cap=int(neighbour_capacity),
+        self._arrays = allocate(capacity=n, n_ids=int(ids.max(initial=-1)) + 1, nbr_cap=int(neighbour_capacity),
                                 n_walls=self.walls.walls_in_use)
         a = self._arrays
         a.pos[:] = pos
@@ -273,6 +294,8 @@ class Engine:
         self._alive = a.slot_of >= 0  # by id (the backend keeps the slots)
         self._species_of_id = np.full(a.slot_of.size, -1, np.int64)
         self._species_of_id[ids] = species
+        self._above_plate = np.zeros(a.slot_of.size, np.bool_)  # by id: z >= 0 at the last health check
+        self._above_plate[ids] = pos[:, 2] >= 0.0
         self.steps = 0
         self.rebuilds = 0
         self.removed_mass = 0.0
@@ -309,8 +332,14 @@ class Engine:
             domain = walls.cylinder_radius + 2.0 * self._r_max
         self._params = Params(**self._base_params, walls=walls.parameters(),
                               wall_ids=tuple(range(walls.walls_in_use)), outlet_z=float(outlet), domain_radius=domain)
+        self._orifice_was_open |= not self._plate_closed()
         if getattr(self, "_backend", None) is not None:
             self._backend.set_params(self._params)
+
+    def _plate_closed(self) -> bool:
+        """Whether the bottom is a closed wall now: a plate (or the hopper's lid) without a hole."""
+        w = self.walls
+        return w.plate and (not w.orifice_open or w.orifice_radius == 0.0)
 
     def open_orifice(self):
         """Open the hole in the bottom plate (takes effect at the next step)."""
@@ -374,6 +403,11 @@ class Engine:
             if status != DONE:
                 ids = self._backend.below_outlet()
                 if ids.size:
+                    if self.health_checks and not self._orifice_was_open and self._above_plate[ids].any():
+                        self._fault = (f"step {self.steps}: particle {ids[self._above_plate[ids]][0]} went through the "
+                                       f"closed bottom {self._bottom_name()} and fell below the outlet "
+                                       f"(z < {self.outlet_z:.3g} m): {self._cause()}")
+                        raise NumericalError(self._fault)
                     (on_outlet or Engine.remove)(self, ids)
 
     def _advance(self, remaining: int) -> tuple[int, int, int]:
@@ -402,40 +436,103 @@ class Engine:
         self.step(int(round(duration / self.dt)), on_outlet=on_outlet)
 
     def check_health(self) -> None:
-        """Raise :class:`NumericalError` if a position or velocity is not finite, a centre is far
-        outside the cylinder (beyond R_c + 2 r_max), or two particles (or a particle and a wall)
-        overlap by more than MAX_OVERLAP_FRACTION of the smaller radius (with ``health_checks``
-        False only the first). The stepping kernels catch the first two at every step; this also
-        looks at the overlaps (one pass over the contacts)."""
+        """Raise :class:`NumericalError` if a position or velocity is not finite, a particle went
+        through a closed wall (a centre beyond the cylinder or the hopper's cone, or below the
+        closed bottom when it was above it at the last check and the orifice stayed closed), or
+        two particles (or a particle and a wall) overlap by more than MAX_OVERLAP_FRACTION of the
+        smaller radius (with ``health_checks`` False only the first). The stepping kernels catch
+        values that are not finite and centres beyond R_c + 2 r_max at every step, and a step
+        that hands the outlet a particle that went through the closed bottom; this looks at the
+        rest (vectorised over the particles, and one pass over the contacts): call it every
+        so many steps (the experiments do at every measurement row)."""
         if not self._fault:
             problem = self._health()
             if problem:
                 self._fault = f"step {self.steps}: {problem}"
+            else:  # the new reference for the next check's crossings of the closed bottom
+                self._above_plate[self._backend.read("ids")] = self._backend.read("pos")[:, 2] >= 0.0
+                self._orifice_was_open = not self._plate_closed()
         if self._fault:
             raise NumericalError(self._fault)
 
+    def _too_long(self) -> str:
+        t_c = self.table.collision_time()
+        return (f"Δt = {self.dt:.3g} s is {self.dt / t_c:.2g} t_c (t_c = {t_c:.3g} s); "
+                f"Δt ≤ t_c/50 = {t_c / 50:.3g} s resolves every contact")
+
+    def _cause(self) -> str:
+        """The likely cause of a blow-up, with the value behind it: a time step too long for the
+        contact stiffness (Δt against t_c) or for the gravity (g Δt² against the smallest radius),
+        else impacts faster than the speed V_c the contact law was made for."""
+        g = math.sqrt(self._params.gx ** 2 + self._params.gy ** 2 + self._params.gz ** 2)
+        if self.dt > self.table.collision_time() / 20:
+            return f"the time step is too long for the contact stiffness: {self._too_long()}"
+        if problem := self.table.gravity_problem(g, self.dt):
+            return f"gravity {g:.3g} m/s^2 is too strong for the time step: {problem}"
+        vel = self._backend.read("vel")
+        fastest = float(np.sqrt(np.max(np.sum(vel**2, axis=1), initial=0.0)))
+        return (f"an impact faster than the contact law was made for (material.impact_velocity = "
+                f"{self.material.impact_velocity:g} m/s; the fastest particle moves at {fastest:.3g} m/s under "
+                f"gravity {g:.3g} m/s^2)")
+
+    def _bottom_name(self) -> str:
+        return "lid" if self.walls.has_hopper else "plate"
+
+    def _outside_walls(self, ids: np.ndarray, pos: np.ndarray, at_start: bool = False) -> str:
+        """'' or which particle lies beyond a wall: a centre farther than R_c from the axis (at
+        z ≥ the cylinder's bottom), outside the hopper's cone (ρ > R + z (R_c − R)/H for
+        0 ≤ z < H), or below the closed bottom (z < 0): at the start, any; while running, one that
+        was above it at the last check with the orifice closed since. Vectorised, O(N)."""
+        w = self.walls
+        if pos.shape[0] == 0:
+            return ""
+        z = pos[:, 2]
+        rho = np.hypot(pos[:, 0], pos[:, 1])
+        verb = "is outside the silo, beyond" if at_start else "went through"
+        if w.cylinder_radius is not None:
+            r_c = w.cylinder_radius
+            beyond = (rho > r_c) & (z >= w.hopper_height if w.has_hopper else True)
+            if beyond.any():
+                i = int(np.flatnonzero(beyond)[np.argmax(rho[beyond])])
+                return (f"particle {ids[i]} {verb} the cylinder wall: its centre is {rho[i] - r_c:.3g} m beyond it "
+                        f"(R_c = {r_c:.4g} m)")
+        if w.has_hopper:
+            height, r_o = w.hopper_height, w.orifice_radius
+            cone = r_o + z * (w.cylinder_radius - r_o) / height
+            beyond = (z >= 0.0) & (z < height) & (rho > cone)
+            if beyond.any():
+                i = int(np.flatnonzero(beyond)[np.argmax((rho - cone)[beyond])])
+                return (f"particle {ids[i]} {verb} the hopper's cone: its centre is {rho[i] - cone[i]:.3g} m outside it "
+                        f"(ρ = {rho[i]:.4g} m at z = {z[i]:.4g} m)")
+        if self._plate_closed():
+            below = z < 0.0
+            if not at_start:
+                below &= self._above_plate[ids] & (not self._orifice_was_open)
+            if below.any():
+                i = int(np.flatnonzero(below)[np.argmin(z[below])])
+                return (f"particle {ids[i]} {verb} the closed bottom {self._bottom_name()}: its centre is "
+                        f"{-z[i]:.3g} m below it (z = 0)")
+        return ""
+
     def _health(self, running: bool = True) -> str:
         """'' when the state is sound, else one line: which particle, what, and (``running``) the
-        likely cause with the Δt that would resolve the contacts."""
+        likely cause (:meth:`_cause`)."""
         ids, pos, vel = (self._backend.read(name) for name in ("ids", "pos", "vel"))
-        t_c = self.table.collision_time()
-        too_long = (f"Δt = {self.dt:.3g} s is {self.dt / t_c:.2g} t_c (t_c = {t_c:.3g} s); "
-                    f"Δt ≤ t_c/50 = {t_c / 50:.3g} s resolves every contact")
-        too_fast = (f"an impact faster than the contact law was made for (material.impact_velocity = "
-                    f"{self.material.impact_velocity:g} m/s)")
-        cause = f": {too_long if self.dt > t_c / 20 else too_fast}" if running else ""
+        cause = f": {self._cause()}" if running else ""
 
         bad = ~np.all(np.isfinite(pos) & np.isfinite(vel), axis=1)
         if bad.any():
             i = int(np.flatnonzero(bad)[0])
-            return f"particle {ids[i]} has a position or velocity that is not finite ({too_long})"
+            return f"particle {ids[i]} has a position or velocity that is not finite ({self._too_long()})"
         if not self.health_checks:
             return ""
         rho = np.hypot(pos[:, 0], pos[:, 1])
         if (rho > self._params.domain_radius).any():
             i = int(np.argmax(rho))
             return (f"particle {ids[i]} is {rho[i] - self.walls.cylinder_radius:.3g} m outside the cylinder wall "
-                    f"(R_c = {self.walls.cylinder_radius:.4g} m)" + (f": {too_long}" if running else ""))
+                    f"(R_c = {self.walls.cylinder_radius:.4g} m)" + (f": {self._too_long()}" if running else ""))
+        if running and (problem := self._outside_walls(ids, pos)):
+            return problem + cause
         c = self.contacts()
         radius = self.species_table.radii
         species = self._species_of_id
@@ -484,6 +581,7 @@ class Engine:
         vel = _as_vectors("velocities", None if velocities is None
                           else np.asarray(velocities, dtype=float).reshape(-1, 3)[order], checked.size, 3)
         self.rebuilds += self._backend.relocate(checked, pos, vel)
+        self._above_plate[checked] = pos[:, 2] >= 0.0
 
     def set_species(self, ids, species) -> None:
         """Change the species (radius, mass, inertia) of particles, e.g. the paper's size reduction.

@@ -189,6 +189,9 @@ class Config(_Section):
         if dt > t_c / 5 and not self.numerics.force_dt:
             raise ValueError(f"{key} = {value!r} gives Δt = {dt:.3g} s > t_c/5 = {t_c / 5:.3g} s, unstable "
                              "(set numerics.force_dt = true to run anyway)")
+        if not self.numerics.force_dt and (problem := table.gravity_problem(self.numerics.gravity, dt)):
+            raise ValueError(f"numerics.gravity = {self.numerics.gravity!r} m/s^2: {problem} "
+                             "(set numerics.force_dt = true to run anyway)")
         rows = {"measurements.interval": self.measurements.interval,
                 "protocol.discharge_duration": self.protocol.discharge_duration,
                 "protocol.settle_max_time": self.protocol.settle_max_time}

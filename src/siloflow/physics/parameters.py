@@ -15,6 +15,17 @@ from ..geometry.silo import N_WALLS
 from .contact import CONTACT_MODELS, HERTZ_MINDLIN
 from .species import SpeciesTable
 
+# Upper bounds of the material constants: beyond them no solid exists and the contact tables
+# overflow (k_n, t_c and the forces leave the float64 range).
+MAX_YOUNGS_MODULUS = 1e13     # Pa: about ten times diamond's (1.2e12 Pa), the stiffest solid
+MAX_NORMAL_STIFFNESS = 1e15   # N/m
+MAX_IMPACT_VELOCITY = 1e4     # m/s: above the speed of sound in steel (about 6e3 m/s)
+# Largest g Δt² / r_min: the distance gravity adds to a particle's step at every step, over the
+# smallest radius. At Δt = t_c/50 gravity alone then carries a particle g t_c²/2 = 1250 g Δt² =
+# 0.125 r_min in one contact time, half the deepest overlap the engine accepts (a quarter of the
+# radius): beyond it no contact can hold a particle up.
+MAX_GRAVITY_STEP = 1e-4
+
 
 @dataclass(frozen=True)
 class Material:
@@ -58,12 +69,15 @@ class Material:
         if self.contact_model != "linear" and self.normal_stiffness is not None:
             raise ValueError(f"material: normal_stiffness = {self.normal_stiffness!r} sets a linear spring; "
                              f"contact_model = {self.contact_model!r} takes its stiffness from youngs_modulus")
-        positive = {"youngs_modulus": self.youngs_modulus, "impact_velocity": self.impact_velocity}
+        positive = {"youngs_modulus": (self.youngs_modulus, MAX_YOUNGS_MODULUS, "Pa"),
+                    "impact_velocity": (self.impact_velocity, MAX_IMPACT_VELOCITY, "m/s")}
         if self.normal_stiffness is not None:
-            positive["normal_stiffness"] = self.normal_stiffness
-        for name, value in positive.items():
+            positive["normal_stiffness"] = (self.normal_stiffness, MAX_NORMAL_STIFFNESS, "N/m")
+        for name, (value, most, unit) in positive.items():
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"material: {name} = {value!r} must be positive")
+            if value > most:
+                raise ValueError(f"material: {name} = {value!r} {unit} is not physical (at most {most:g} {unit})")
         if not (0 < self.restitution <= 1):
             raise ValueError(f"material: restitution = {self.restitution!r} must be in (0, 1]")
         nonneg = {"friction": self.friction, "tangential_ratio": self.tangential_ratio,
@@ -260,6 +274,19 @@ class ContactTable:
         if dt > t_c / 20:
             return [f"time step dt = {dt:.3g} s exceeds t_c/20 = {t_c / 20:.3g} s; contacts are poorly resolved"]
         return []
+
+    def gravity_problem(self, gravity: float, dt: float) -> str:
+        """'' when gravity |g| (m/s^2) is safe with the time step Δt (s), else why not: g Δt², the
+        distance (m) gravity adds to a particle's step at every step, must not exceed
+        MAX_GRAVITY_STEP r_min (r_min the smallest radius, m)."""
+        r_min = float(self.species.radii.min())
+        step = abs(float(gravity)) * float(dt) ** 2
+        if not step <= MAX_GRAVITY_STEP * r_min:
+            return (f"g Δt² = {step:.3g} m per step (Δt = {dt:.3g} s) is {step / r_min:.2g} r_min (r_min = "
+                    f"{r_min:.3g} m), more than {MAX_GRAVITY_STEP:g} r_min: the time step is too long for this "
+                    f"gravity, which would push the particles through each other and the walls "
+                    f"(g ≤ {MAX_GRAVITY_STEP * r_min / dt**2:.3g} m/s^2)")
+        return ""
 
 
 def youngs_modulus_for_time_step(species: SpeciesTable, dt: float, material: Material = Material(),
