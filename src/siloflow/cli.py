@@ -578,7 +578,8 @@ def parser() -> argparse.ArgumentParser:
 
     rep = sub.add_parser("reproduce", help="the paper's figures: a sweep over orifice radii, coarse-grained, "
                                            "with report.html")
-    rep.add_argument("--preset", choices=["tiny", "medium", "small", "paper"], help="the scale (default tiny)")
+    from .reproduce import PLANS
+    rep.add_argument("--preset", help=f"the scale: {', '.join(PLANS)} (default tiny; docs/reproduce.md)")
     rep.add_argument("--plan", help="TOML file of plan keys (may name its preset; see docs/reproduce.md)")
     rep.add_argument("--out", type=Path, required=True, help="sweep directory (an interrupted sweep continues)")
     rep.add_argument("--apertures", type=_lengths_in_rb, help="orifice radii in r_b, e.g. 3.5,4,4.5")
