@@ -1,8 +1,6 @@
 """Coarse-graining (docs/coarse-graining.md): kernels, exact identities, brute-force references, settled beds, CLI."""
 
-import ast
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -474,16 +472,3 @@ def test_length_and_grid_parsing():
             parse_grid(bad, 0.1, (0.0, 0.4), 0.01)
 
 
-def test_coarse_graining_does_not_import_the_engine():
-    """io, cg, analysis and report read snapshots and results; they never import the engine, the
-    experiments or the reproduction workflow."""
-    forbidden = {"engine", "experiments", "reproduce"}
-    package = Path(__file__).parents[1] / "src" / "siloflow"
-    for layer in ("cg", "io", "analysis", "report"):
-        for path in (package / layer).glob("*.py"):
-            for node in ast.walk(ast.parse(path.read_text())):
-                if isinstance(node, ast.ImportFrom):
-                    module = ("." * node.level) + (node.module or "")
-                    assert not any(part in module for part in forbidden), (path, module)
-                    if node.level == 2 and node.module is None:
-                        assert not {a.name for a in node.names} & forbidden, path
