@@ -470,5 +470,3 @@ def test_length_and_grid_parsing():
     for bad in ("polar", "rz:16", "xyz:1x2"):
         with pytest.raises(ValueError, match="grid"):
             parse_grid(bad, 0.1, (0.0, 0.4), 0.01)
-
-
