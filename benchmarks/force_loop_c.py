@@ -77,7 +77,7 @@ def main(argv=None):
 
     # the same evaluation from the same springs in both
     a, b = copy_state(st), copy_state(st)
-    cpu.compute_forces(a, p, n, True, 1, backend._sync, 0)
+    cpu.compute_forces(a, p, True, 1, backend._sync, 0)
     force_c, torque_c = np.zeros((n, 3)), np.zeros((n, 3))
     lib = compile_c(Path(tempfile.mkdtemp()))
     touching = c_forces(lib, b, p, n, gravity, force_c, torque_c)
@@ -90,7 +90,7 @@ def main(argv=None):
     times = {"numba": [], "C": []}
     for _ in range(args.repeats):
         start = time.perf_counter()
-        cpu.compute_forces(a, p, n, True, 1, backend._sync, 0)
+        cpu.compute_forces(a, p, True, 1, backend._sync, 0)
         times["numba"].append(time.perf_counter() - start)
         start = time.perf_counter()
         c_forces(lib, b, p, n, gravity, force_c, torque_c)

@@ -51,13 +51,13 @@ def main(argv=None):
             start = clock()
         n = backend.n
         t0 = clock()
-        max_disp2, below, _ = cpu.kick_drift(st, p, n, 2 if step > -WARM_UP else 1, workers)
+        max_disp2, below, _ = cpu.kick_drift(st, p, 2 if step > -WARM_UP else 1, workers)
         t1 = clock()
         if max_disp2 > skin2:
             cpu.rebuild(st, p, n)
             rebuilds += 1
         t2 = clock()
-        cpu.compute_forces(st, p, n, True, workers, backend._sync, BARRIER_SPIN, False)
+        cpu.compute_forces(st, p, True, workers, backend._sync, BARRIER_SPIN, False)
         t3 = clock()
         spent["kick_drift"] += t1 - t0
         spent["rebuild"] += t2 - t1
@@ -72,7 +72,7 @@ def main(argv=None):
             st = backend.arrays  # (a new tuple if the rows grew)
             spent["removal"] += clock() - t5
     t4 = clock()
-    cpu.half_kick(st, p, backend.n, workers)
+    cpu.half_kick(st, p, workers)
     spent["half_kick"] = clock() - t4
     total = clock() - start
     samples = (args.steps + 49) // 50

@@ -172,7 +172,7 @@ def _kick_drift_loop(pos, vel, omega, quat, force, torque, pos_ref, species, mas
 
 
 @_jit
-def kick_drift(st, p, n, half_kicks, workers):
+def kick_drift(st, p, half_kicks, workers):
     """``half_kicks`` times v += ½Δt F/m and ω += ½Δt T/I, then drift x and q by Δt; the force and
     torque are then reset to gravity and zero, ready for :func:`compute_forces` with ``reset=False``
     (one pass over the particles fewer per step).
@@ -196,7 +196,7 @@ def _half_kick_loop(vel, omega, force, torque, species, inv_mass, inv_inertia, c
 
 
 @_jit
-def half_kick(st, p, n, workers):
+def half_kick(st, p, workers):
     """v += ½Δt F/m, ω += ½Δt T/I (the second half of a step)."""
     _half_kick_loop(st.vel, st.omega, st.force, st.torque, st.species, p.inv_mass, p.inv_inertia, st.chunk_start,
                     st.layers, p.dt, workers)
@@ -323,7 +323,7 @@ def _forces_loop(pos, vel, omega, species, force, torque, nbr, nbr_count, hist_x
 
 
 @_jit
-def compute_forces(st, p, n, update_history, workers, sync, spin, reset=True):
+def compute_forces(st, p, update_history, workers, sync, spin, reset=True):
     """Total force and torque on every particle from its contacts, walls and gravity (``reset=False``:
     the sums start from the force and torque in place, as :func:`kick_drift` leaves them).
 
@@ -948,7 +948,7 @@ class CpuBackend:
         return numba.get_num_threads()
 
     def compute_forces(self, update_history: bool, threads: int):
-        compute_forces(self.arrays, self.params, self.n, update_history, self._workers(threads), self._sync,
+        compute_forces(self.arrays, self.params, update_history, self._workers(threads), self._sync,
                        BARRIER_SPIN)
 
     def advance(self, n_steps: int, threads: int) -> tuple[int, int, int]:
@@ -956,8 +956,8 @@ class CpuBackend:
         status, done, rebuilds = advance(self.arrays, self.params, self.n, n_steps, workers, self._sync, BARRIER_SPIN)
         if status == NEIGHBOUR_OVERFLOW:  # finish the step after growing the list
             rebuilds += self.rebuild()
-            compute_forces(self.arrays, self.params, self.n, True, workers, self._sync, BARRIER_SPIN)
-            half_kick(self.arrays, self.params, self.n, workers)
+            compute_forces(self.arrays, self.params, True, workers, self._sync, BARRIER_SPIN)
+            half_kick(self.arrays, self.params, workers)
             status = OUTLET  # that step's outlet count was not taken: the engine looks
             done += 1
         return status, done, rebuilds
