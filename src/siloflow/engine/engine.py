@@ -181,8 +181,10 @@ class Engine:
                  gravity=GRAVITY, threads: int | None = None, force_dt: bool = False,
                  neighbour_capacity: int = 16, ids=None, device: str = "cpu", health_checks: bool = True):
         device = resolve_device(device)
-        self._setup(positions, species, radii, species_table, material, walls, velocities, angular_velocities,
-                    orientations, dt, skin, gravity, threads, force_dt, neighbour_capacity, ids, health_checks)
+        self._setup(positions=positions, species=species, radii=radii, species_table=species_table,
+                    material=material, walls=walls, velocities=velocities, angular_velocities=angular_velocities,
+                    orientations=orientations, dt=dt, skin=skin, gravity=gravity, threads=threads,
+                    force_dt=force_dt, neighbour_capacity=neighbour_capacity, ids=ids, health_checks=health_checks)
         if self.health_checks and (problem := self._outside_walls(self._arrays.ids[: self._n],
                                                                   self._arrays.pos[: self._n], at_start=True)):
             raise ValueError(f"positions: {problem}")
@@ -192,7 +194,7 @@ class Engine:
         if problem:
             raise ValueError(f"initial state refused: {problem}")
 
-    def _setup(self, positions, species, radii, species_table, material, walls, velocities, angular_velocities,
+    def _setup(self, *, positions, species, radii, species_table, material, walls, velocities, angular_velocities,
                orientations, dt, skin, gravity, threads, force_dt, neighbour_capacity, ids, health_checks):
         """Check the input and fill the host arrays (the backend is made from them by _start). An
         empty state (N = 0) is accepted only from :meth:`from_state` (``force_dt``)."""
@@ -632,9 +634,11 @@ class Engine:
         device = resolve_device(device)
         walls = dataclasses.replace(walls if walls is not None else Silo.none(), orifice_open=state.orifice_open)
         engine = cls.__new__(cls)
-        engine._setup(state.positions, state.species, None, species_table, material, walls, state.velocities,
-                      state.angular_velocities, state.orientations, state.dt, skin, gravity, threads, True,
-                      state.neighbour_capacity, state.ids, health_checks)
+        engine._setup(positions=state.positions, species=state.species, radii=None, species_table=species_table,
+                      material=material, walls=walls, velocities=state.velocities,
+                      angular_velocities=state.angular_velocities, orientations=state.orientations, dt=state.dt,
+                      skin=skin, gravity=gravity, threads=threads, force_dt=True,
+                      neighbour_capacity=state.neighbour_capacity, ids=state.ids, health_checks=health_checks)
         a = engine._arrays
         slots = a.slot_of[np.asarray(state.ids)]
         a.quat[slots] = state.orientations  # as stored, not renormalised
