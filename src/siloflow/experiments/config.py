@@ -186,9 +186,8 @@ class Config(_Section):
                              f"{p.density!r}")
         key = "numerics.dt" if self.numerics.dt is not None else "numerics.dt_fraction"
         value = self.numerics.dt if self.numerics.dt is not None else self.numerics.dt_fraction
-        if dt > t_c / 5 and not self.numerics.force_dt:
-            raise ValueError(f"{key} = {value!r} gives Δt = {dt:.3g} s > t_c/5 = {t_c / 5:.3g} s, unstable "
-                             "(set numerics.force_dt = true to run anyway)")
+        if not self.numerics.force_dt and (problem := table.time_step_problem(dt)):
+            raise ValueError(f"{key} = {value!r} gives {problem} (set numerics.force_dt = true to run anyway)")
         if not self.numerics.force_dt and (problem := table.gravity_problem(self.numerics.gravity, dt)):
             raise ValueError(f"numerics.gravity = {self.numerics.gravity!r} m/s^2: {problem} "
                              "(set numerics.force_dt = true to run anyway)")

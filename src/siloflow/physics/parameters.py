@@ -263,14 +263,22 @@ class ContactTable:
         """Δt = t_c / 50 of the fastest contact (the paper's rule, 6.3e-7 s with its defaults)."""
         return fraction * self.collision_time()
 
+    def time_step_problem(self, dt: float) -> str:
+        """'' when the time step Δt (s) is stable, Δt ≤ t_c/5 (t_c of the fastest contact,
+        :meth:`collision_time`), else why not, in one phrase naming Δt and the limit."""
+        t_c = self.collision_time()
+        if dt > t_c / 5:
+            return f"Δt = {dt:.3g} s > t_c/5 = {t_c / 5:.3g} s, unstable"
+        return ""
+
     def check_time_step(self, dt: float, force: bool = False) -> list[str]:
-        """Refuse Δt > t_c/5 (unless ``force``) and return a warning text when Δt > t_c/20."""
+        """Refuse a Δt that is not positive, and one above t_c/5 (:meth:`time_step_problem`; unless
+        ``force``); return a warning text when Δt > t_c/20."""
         t_c = self.collision_time()
         if not (math.isfinite(dt) and dt > 0):
             raise ValueError(f"time step dt = {dt!r} must be positive (s)")
-        if dt > t_c / 5 and not force:
-            raise ValueError(f"time step dt = {dt:.3g} s exceeds t_c/5 = {t_c / 5:.3g} s (unstable; "
-                             "pass force=True to run anyway)")
+        if not force and (problem := self.time_step_problem(dt)):
+            raise ValueError(f"dt = {dt!r} gives {problem} (pass force=True to run anyway)")
         if dt > t_c / 20:
             return [f"time step dt = {dt:.3g} s exceeds t_c/20 = {t_c / 20:.3g} s; contacts are poorly resolved"]
         return []
