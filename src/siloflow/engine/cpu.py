@@ -886,6 +886,8 @@ class CpuBackend:
     :class:`siloflow.engine.backend.Backend`; the slots are sorted by cell)."""
 
     uses_threads = True  # the Numba thread count matters (the engine's tuner chooses it)
+    n: int               # live particles
+    start_attempts: int  # list builds the construction took
 
     def __init__(self, arrays: Arrays, n: int, params: Params, pairs: np.ndarray, springs: np.ndarray,
                  neighbour_capacity: int):

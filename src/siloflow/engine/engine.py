@@ -16,7 +16,7 @@ from ..physics.contact import K_N
 from ..physics.parameters import ContactTable, Material, elastic_energy
 from ..physics.species import SpeciesTable
 from .._threading import available_cores
-from .backend import DONE, NUMERICAL_FAULT
+from .backend import DONE, NUMERICAL_FAULT, Backend
 from .cpu import CpuBackend
 from .state import Params, allocate
 from .tuning import ThreadTuner
@@ -175,6 +175,8 @@ class Engine:
     a run is deterministic.
     """
 
+    _backend: Backend  # holds the state from _start on (made from the host arrays _setup fills)
+
     def __init__(self, positions, *, species=None, radii=None, species_table: SpeciesTable | None = None,
                  material: Material = Material(), walls: Silo | None = None, velocities=None,
                  angular_velocities=None, orientations=None, dt: float | None = None, skin: float | None = None,
@@ -303,7 +305,6 @@ class Engine:
         self.removed_mass = 0.0
         self.removed_count = 0
         self._fault: str | None = None
-        self._backend = None
 
     def _start(self, device: str, spring_pairs, springs, neighbour_capacity: int):
         """Hand the host arrays and these springs to a backend on ``device``, which builds its list;

@@ -673,6 +673,8 @@ class GpuBackend:
     """
 
     uses_threads = False  # one GPU thread per particle: the CPU thread count plays no part
+    n: int                # live particles
+    start_attempts: int   # list builds the construction took
 
     def __init__(self, host, n: int, params, pairs: np.ndarray, springs: np.ndarray, neighbour_capacity: int):
         neighbour_capacity = 2 * int(neighbour_capacity)  # a full list: both directions of each pair
