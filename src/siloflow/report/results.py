@@ -294,8 +294,9 @@ def _segregation(results: SweepResults, aperture: float) -> tuple | None:
     without species momenta or without a bulk under the surface layer."""
     ds = results.fields_of(aperture, results.fine_width)
     R, top = results.radius(aperture), results.bulk_top(aperture)
-    if "partial_momentum" not in ds or BULK_HEIGHT * R >= top:
-        return None
+    z = ds["z"].values
+    if "partial_momentum" not in ds or not np.any((z >= BULK_HEIGHT * R) & (z <= top)):
+        return None  # no grid row between 3R and the bulk's top
     r = ds["r"].values
 
     def outflow(get):
