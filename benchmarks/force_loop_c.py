@@ -69,7 +69,7 @@ def main(argv=None):
     bed = benchmark_beds(args.size, [args.phase])[args.phase]
     engine = problem.engine(bed, threads=1)
     engine.step(10)
-    backend = engine._backend
+    backend = engine.backend
     st, p, n = backend.arrays, backend.params, backend.n
     assert p.model == 0 and len(p.wall_ids) == 2, "the C loop is the linear law in the flat silo"
     gravity = np.array([p.gx, p.gy, p.gz])

@@ -80,7 +80,7 @@ def correctness(n: int, steps: int, cache: Path, log) -> dict:
     return {"n": n, "steps": steps, "trace": trace,
             "pairs": [len(c_cpu.pairs), len(c_gpu.pairs)], "walls": [len(c_cpu.wall_pairs), len(c_gpu.wall_pairs)],
             "particles": [cpu.n, gpu.n], "rebuilds": [cpu.rebuilds, gpu.rebuilds],
-            "spring_antisymmetry": gpu._backend.spring_copies()[0]}
+            "spring_antisymmetry": gpu.backend.spring_copies()[0]}
 
 
 def dense_bed(n: int, cache: Path, settle_time: float, log) -> Bed:

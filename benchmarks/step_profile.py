@@ -36,7 +36,7 @@ def main(argv=None):
     bed = benchmark_beds(args.size, [args.phase])[args.phase]
     engine = problem.engine(bed, threads=args.threads)
     engine.step(20)
-    backend = engine._backend
+    backend = engine.backend
     numba.set_num_threads(args.threads)
     workers = numba.get_num_threads()
     st, p = backend.arrays, backend.params

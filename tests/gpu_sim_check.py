@@ -88,7 +88,7 @@ def contact_sets(a: Engine, b: Engine) -> dict:
 
 def antisymmetry(engine: Engine) -> float:
     """Largest |ξ_ij + ξ_ji| over the GPU's two copies of each spring, relative to the largest |ξ|."""
-    worst, largest = engine._backend.spring_copies()
+    worst, largest = engine.backend.spring_copies()
     return worst / max(largest, 1e-300)
 
 

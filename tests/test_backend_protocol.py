@@ -8,6 +8,7 @@ from pathlib import Path
 
 import pytest
 
+import siloflow as sf
 from siloflow.engine import engine as engine_module
 from siloflow.engine.backend import Backend
 from siloflow.engine.cpu import CpuBackend
@@ -59,3 +60,8 @@ def test_backend_class_has_every_member_of_the_protocol(backend):
             assert w.default is inspect.Parameter.empty or g.default is not inspect.Parameter.empty, \
                 f"{cls.__name__}.{name}: {g.name} needs a default"
         assert all(g.default is not inspect.Parameter.empty for g in got[len(want):]), f"{cls.__name__}.{name}"
+
+
+def test_an_engine_s_backend_is_a_backend():
+    engine = sf.Engine([[0.0, 0.0, 0.0]], radii=[0.01], gravity=(0.0, 0.0, 0.0))
+    assert isinstance(engine.backend, Backend) and isinstance(engine.backend, CpuBackend)

@@ -99,7 +99,7 @@ def test_relocated_particles_restart_at_rest_without_springs(rng):
     c = engine.contacts()
     assert np.all(engine.positions[:, 2] > engine.outlet_z)
     # each spring is stored once, in the row of the pair's lower id, and only for touching pairs
-    a = engine._backend.arrays
+    a = engine.backend.arrays  # the CPU's storage
     touching = {tuple(p) for p in c.pairs}
     # (the whole row: a slot past the row's end must not keep a stale spring; a slot names its
     # neighbour and holds a spring when ξ ≠ 0)
@@ -165,7 +165,7 @@ def test_arrays_are_returned_in_id_order(rng):
     pos, radii = dense_random_packing(200, np.zeros(3), species.radius, rng, fraction=1.2)
     engine = sf.Engine(pos, radii=radii, species_table=species, material=sf.Material(youngs_modulus=1e8),
                        gravity=(0, 0, 0))
-    assert engine._backend.arrays.ids[:200].tolist() != list(range(200))  # internally sorted by cell
+    assert engine.backend.read("ids").tolist() != list(range(200))  # internally sorted by cell
     np.testing.assert_array_equal(engine.positions, pos)
     np.testing.assert_array_equal(engine.radii, radii)
 

@@ -70,20 +70,26 @@ def assert_same_contacts(engine_contacts, reference_rows, scale_force, scale_len
             np.testing.assert_allclose(gs, s, rtol=0, atol=rtol * scale_length)
 
 
+def listed(engine):
+    """The engine's neighbour list as an (N, N) matrix by id order: row i, column j when j is in
+    i's row (each entry once)."""
+    ids, entries = engine.ids, engine.neighbour_list()
+    assert np.isin(entries, ids).all()
+    got = np.zeros((ids.size, ids.size), bool)
+    got[np.searchsorted(ids, entries[:, 0]), np.searchsorted(ids, entries[:, 1])] = True
+    assert got.sum() == len(entries)
+    return got
+
+
 def test_neighbour_list_equals_all_pairs_within_cutoff(rng):
     engine = silo_engine(rng, n=400)
-    a = engine._backend.arrays
-    n = engine.n
-    pos = a.pos[:n]
-    r = engine.species_table.radii[a.species[:n]]
+    n, ids = engine.n, engine.ids
+    pos, r = engine.positions, engine.radii
     dist = cdist(pos, pos)
     np.fill_diagonal(dist, np.inf)
     within = dist < r[:, None] + r[None, :] + engine.skin
-    ids = a.ids[:n]
     want = within & (ids[:, None] < ids[None, :])  # each pair once, in the row of the lower id
-    got = np.zeros_like(want)
-    for i in range(n):
-        got[i, a.nbr[i, : a.nbr_count[i]]] = True
+    got = listed(engine)
     assert want.sum() > 2 * n  # dense enough to matter
     np.testing.assert_array_equal(got, want)
 
@@ -170,23 +176,20 @@ def test_removed_particles_leave_the_list_and_the_forces(rng):
     gone = rng.choice(engine.ids, 50, replace=False)
     engine.remove(gone)
     np.testing.assert_array_equal(engine.ids, np.setdiff1d(np.arange(300), gone))
-    a, n = engine._backend.arrays, engine.n
+    a, n = engine.backend.arrays, engine.n  # (the CPU's slot bookkeeping)
     assert n == 250 and np.all(a.slot_of[gone] == -1) and np.all(a.slot_of[a.ids[:n]] == np.arange(n))
-    r = engine.species_table.radii[a.species[:n]]
-    dist = cdist(a.pos[:n], a.pos[:n])
+    ids, r = engine.ids, engine.radii
+    dist = cdist(engine.positions, engine.positions)
     np.fill_diagonal(dist, np.inf)
-    want = (dist < r[:, None] + r[None, :] + engine.skin) & (a.ids[:n, None] < a.ids[None, :n])
-    got = np.zeros_like(want)
-    for i in range(n):
-        got[i, a.nbr[i, : a.nbr_count[i]]] = True
-    np.testing.assert_array_equal(got, want)
-    pairs, springs = engine._backend.springs()
+    want = (dist < r[:, None] + r[None, :] + engine.skin) & (ids[:, None] < ids[None, :])
+    np.testing.assert_array_equal(listed(engine), want)
+    pairs, springs = engine.springs()
     assert len(pairs) > 100 and not set(pairs.ravel().tolist()) & set(gone.tolist())
 
     ref = ReferenceDEM(system_of(engine), engine.positions, engine.velocities, engine.angular_velocities)
     ref.force, ref.torque = engine.forces, engine.torques  # (those of the step they left in)
     ref.springs = {(int(i), int(j)): s for (i, j), s in zip(pairs, springs)}
-    wall_springs = engine._by_id("wall_xi")
+    wall_springs = engine.wall_springs
     ref.wall_springs = {(int(engine.ids[k]), w): wall_springs[k, w] for k in range(n)
                         for w in range(wall_springs.shape[1]) if wall_springs[k, w].any()}
     for _ in range(30):

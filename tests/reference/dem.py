@@ -210,7 +210,7 @@ def system_of(engine):
     t = engine.table
     sys = {k: getattr(t, k) for k in ("k_n", "gamma_n", "k_t", "gamma_t", "mu", "wall_k_n", "wall_gamma_n",
                                       "wall_k_t", "wall_gamma_t", "wall_mu")}
-    p, material = engine._params, engine.material
+    p, material = engine.parameters, engine.material
     sys.update(ids=engine.ids, species=engine.species, radius=engine.species_table.radii,
                mass=engine.species_table.mass, gravity=(p.gx, p.gy, p.gz), dt=engine.dt, clamp=p.clamp_normal,
                silo=engine.walls, hertz=material.contact_model == "hertz_mindlin", youngs=material.youngs_modulus,

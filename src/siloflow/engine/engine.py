@@ -125,6 +125,12 @@ def table_fields(c: Contacts, kind: str):
     return [getattr(c, k) for k in names]
 
 
+def _read_only_copy(a: np.ndarray) -> np.ndarray:
+    a = a.copy()
+    a.flags.writeable = False
+    return a
+
+
 def _as_vectors(name, value, n, width):
     if value is None:
         return np.zeros((n, width))
@@ -619,7 +625,7 @@ class Engine:
         return EngineState(
             ids=self.ids, species=self.species, positions=self.positions, velocities=self.velocities,
             angular_velocities=self.angular_velocities, orientations=self.orientations, forces=self.forces,
-            torques=self.torques, spring_pairs=pairs, springs=springs, wall_springs=self._by_id("wall_xi"),
+            torques=self.torques, spring_pairs=pairs, springs=springs, wall_springs=self.wall_springs,
             steps=self.steps, dt=self.dt, orifice_open=self.walls.orifice_open, removed_mass=self.removed_mass,
             removed_count=self.removed_count, forces_from_half_step=self._forces_from_half_step,
             neighbour_capacity=capacity, history_capacity=capacity)
@@ -705,6 +711,28 @@ class Engine:
         return self._by_id("species")
 
     @property
+    def wall_springs(self) -> np.ndarray:
+        """(N, W, 3) tangential spring ξ of each particle with each wall w < W = Silo.walls_in_use
+        (m; zero where there is none)."""
+        return self._by_id("wall_xi")
+
+    def springs(self) -> tuple[np.ndarray, np.ndarray]:
+        """Every stored tangential spring between two particles once: (M, 2) ids (i < j, sorted)
+        and (M, 3) ξ as i sees it (m; j would see −ξ). Copies."""
+        return self._backend.springs()
+
+    def neighbour_list(self) -> np.ndarray:
+        """Every entry of the Verlet neighbour list (the pairs closer than r_i + r_j + skin at its
+        last build) as (M, 2) ids, (the row's particle, its neighbour), sorted. On the CPU each pair
+        is listed once, in the row of the lower id; on the GPU twice, once in each row."""
+        ids = self._backend.read("ids").astype(np.int64)
+        nbr, count = self._backend.read("nbr"), self._backend.read("nbr_count")
+        rows = np.repeat(np.arange(ids.size), count)
+        columns = np.arange(rows.size) - np.repeat(np.cumsum(count) - count, count)
+        pairs = np.stack([ids[rows], ids[nbr[rows, columns]]], axis=1)
+        return pairs[np.lexsort((pairs[:, 1], pairs[:, 0]))]
+
+    @property
     def radii(self) -> np.ndarray:
         return self.species_table.radii[self.species]
 
@@ -740,6 +768,20 @@ class Engine:
             "elastic": float(np.sum(elastic_energy(model, k_pair, c.pair_overlap))
                              + np.sum(elastic_energy(model, k_wall, c.wall_overlap))),
         }
+
+    @property
+    def parameters(self) -> Params:
+        """The constants the kernels step with (:class:`siloflow.engine.state.Params`: species and
+        contact-law tables, walls, gravity, Δt, skin; SI units), its arrays as read-only copies."""
+        return Params(*(_read_only_copy(v) if isinstance(v, np.ndarray) else v for v in self._params))
+
+    @property
+    def backend(self) -> Backend:
+        """The backend that holds the state (:class:`siloflow.engine.backend.Backend`; on the CPU
+        a :class:`~siloflow.engine.cpu.CpuBackend`, whose ``arrays`` are its slot-ordered storage),
+        for the tests and benchmarks of one backend's storage and kernels. A call made on it
+        directly bypasses the engine's own records (ids, step count, the thread tuner)."""
+        return self._backend
 
     @property
     def memory_bytes(self) -> int:
