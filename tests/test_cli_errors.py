@@ -192,3 +192,29 @@ def test_advice_after_an_interruption_is_only_what_works(finished, tmp_path):
     assert "start it again" in _continue_advice(Namespace(command="run", out=str(tmp_path / "new"), resume=None))
     assert _continue_advice(Namespace(command="reproduce")) == "; continue with the same command"
     assert _continue_advice(Namespace(command="cg")) == ""
+
+
+def _garbage_snapshot(directory: Path):
+    (directory / "snapshots" / "000001.h5").write_bytes(b"\x00garbage")
+
+
+def _bad_time_attribute(directory: Path):
+    import h5py
+
+    with h5py.File(directory / "snapshots" / "000001.h5", "r+") as f:
+        f["snapshots/000001"].attrs["time"] = "abc"
+
+
+@pytest.mark.parametrize("damage", [_garbage_snapshot, _bad_time_attribute], ids=["garbage", "time 'abc'"])
+def test_info_names_an_unreadable_snapshot_and_goes_on(damage, finished, tmp_path, capsys):
+    """One damaged snapshot: info warns, naming the file, lists the others and exits 0."""
+    copy = Path(run_copy(finished, tmp_path, damage))
+    count = len(list((copy / "snapshots").glob("*.h5")))
+    before = file_tree(tmp_path)
+    capsys.readouterr()
+    assert main(["info", str(copy)]) == 0
+    out, err = capsys.readouterr()
+    (line,) = err.strip().splitlines()
+    assert line.startswith("siloflow: warning: ") and "snapshots/000001.h5" in line, line
+    assert f"snapshots  {count - 1}" in out
+    assert file_tree(tmp_path) == before

@@ -21,6 +21,7 @@ from .experiments import (PRESETS, CheckpointError, ConfigError, RunError, RunFi
                           run_directory_info, thread_shares)
 from .io import RunDirectory, SnapshotSeries, is_liggghts_dump, refuse_unless_regular, snapshot_to_vtu
 from .io.rundir import os_error_line
+from .io.snapshots import Unreadable
 
 
 def _line(v: dict) -> str:
@@ -185,9 +186,11 @@ def _cmd_info(args) -> int:
     if args.json:
         printable = {k: v for k, v in info.items() if k != "config"}
         print(json.dumps(printable, indent=2, default=str))
-    for problem in info["problems"]:  # what could be read is printed above
-        print(f"siloflow: error: {problem}", file=sys.stderr)
-    return 2 if info["problems"] else 0
+    errors = [p for p in info["problems"] if not isinstance(p, Unreadable)]
+    for problem in info["problems"]:  # what could be read is printed above; a damaged snapshot is left out
+        kind = "warning" if isinstance(problem, Unreadable) else "error"
+        print(f"siloflow: {kind}: {problem}", file=sys.stderr)
+    return 2 if errors else 0
 
 
 def _print_summary(summary: dict) -> None:

@@ -173,6 +173,11 @@ def check_file(path: str | Path) -> None:
         raise ValueError(f"{path}: unreadable HDF5 file ({error})") from None
 
 
+class Unreadable(str):
+    """One line naming a file of a series that cannot be read: it is left out and the rest of
+    the series reads, so a reader warns of it rather than failing."""
+
+
 class SnapshotSeries:
     """The snapshots at ``path``: a series directory (one file per snapshot), a run directory
     (its ``snapshots/``, or the ``snapshots.h5`` of runs written before), or one HDF5 file
@@ -208,7 +213,7 @@ class SnapshotSeries:
             try:
                 check_file(file)
             except ValueError as error:
-                self.damaged.append(str(error))
+                self.damaged.append(Unreadable(error))
                 continue
             with h5py.File(file, "r") as f:
                 return {k: (v.decode() if isinstance(v, bytes) else v) for k, v in f.attrs.items()}
@@ -227,11 +232,11 @@ class SnapshotSeries:
                              "phase": str(g.attrs["phase"]), "particles": int(g["id"].shape[0])}
                     if "opening_time" in g.attrs:
                         entry["opening_time"] = float(g.attrs["opening_time"])
-            except (OSError, RuntimeError, KeyError, AttributeError, TypeError) as error:  # a damaged file
+            except (OSError, RuntimeError, KeyError, AttributeError, TypeError, ValueError) as error:  # damaged
                 problem = f"{file}: snapshot {name} is unreadable ({type(error).__name__}: {error})"
                 if not self.path.is_dir():
                     raise ValueError(problem) from None
-                self.damaged.append(problem)
+                self.damaged.append(Unreadable(problem))
                 continue
             entries.append(entry)
         return entries
@@ -294,4 +299,4 @@ def nearest_snapshot(path: str | Path, time: float) -> int:
 
 __all__ = ["SnapshotWriter", "SnapshotSeries", "Snapshot", "Contacts", "read_snapshot", "list_snapshots",
            "nearest_snapshot",
-           "check_file", "PARTICLE_FIELDS", "CONTACT_FIELDS"]
+           "check_file", "Unreadable", "PARTICLE_FIELDS", "CONTACT_FIELDS"]
