@@ -253,3 +253,31 @@ def test_particles_below_the_open_orifice_are_accepted():
     engine = one_particle([0.0, 0.0, -0.05], [0.0, 0.0, 0.0], walls)
     engine.check_health()
     assert np.all(np.isfinite(engine.positions))
+
+
+# ------------------------------------------------------------------ relocate refuses what cannot be placed
+def four_in_a_row():
+    walls = sf.Silo(cylinder_radius=R_C, orifice_radius=0.03)
+    pos = [[x, 0.0, 2 * R] for x in (-0.05, -0.02, 0.02, 0.05)]
+    return sf.Engine(pos, radii=[R] * 4, species_table=TABLE, material=SOFT, walls=walls, threads=1)
+
+
+@pytest.mark.parametrize("ids, positions, message", [
+    ([0, 1], [0.0, 0.0, 0.05], r"^positions: shape \(3,\) should be \(2, 3\)"),
+    ([0], [[0.0, 0.0, 0.05], [0.0, 0.0, 0.08]], r"^positions: shape \(2, 3\) should be \(1, 3\)"),
+    ([0], [[0.02, 0.0, 2 * R]], r"^relocate: the new position of particle 0 lies on particle 2 "),
+    ([1], [[0.02 + R, 0.0, 2 * R]], r"^relocate: the new position of particle 1 lies on particle 2 "),
+    ([0, 1], [[0.0, 0.0, 0.05], [0.0, 0.0, 0.05 + R]], r"^relocate: the new positions of particles 0 and 1 overlap"),
+], ids=["one position for two ids", "two positions for one id", "onto a centre", "half a radius apart",
+        "onto each other"])
+def test_relocate_refuses_bad_shapes_and_overlaps_at_once(ids, positions, message):
+    engine = four_in_a_row()
+    before = engine.positions
+    with pytest.raises(ValueError, match=message) as error:
+        engine.relocate(ids, positions)
+    assert "\n" not in str(error.value)
+    assert np.array_equal(engine.positions, before)  # nothing moved
+    engine.relocate([0], [[0.0, 0.0, 0.05]])  # free space, and touching within the tolerance, are accepted
+    engine.relocate([1], [[0.0, 0.0, 0.05 + 1.95 * R]])  # overlapping by 0.05 R
+    engine.step(10)
+    engine.check_health()

@@ -142,6 +142,14 @@ def _as_vectors(name, value, n, width):
     return a
 
 
+def _rows(value, n: int, name: str) -> np.ndarray:
+    """``value`` as n rows of 3 (one per id), or a ValueError naming both shapes."""
+    a = np.asarray(value, dtype=float)
+    if a.size != 3 * n:
+        raise ValueError(f"{name}: shape {a.shape} should be ({n}, 3), one row per id")
+    return a.reshape(n, 3)
+
+
 class Engine:
     """DEM of polydisperse frictional spheres, optionally inside a silo (docs/engine.md).
 
@@ -580,17 +588,53 @@ class Engine:
     def relocate(self, ids, positions, velocities=None) -> None:
         """Move particles to new positions (at rest unless ``velocities``), erasing their contacts.
 
-        Their force is reset to gravity alone until the next step computes it.
+        Their force is reset to gravity alone until the next step computes it. A new position
+        whose centre is closer to another particle's than (r_i + r_j)(1 − MAX_OVERLAP_FRACTION)
+        is refused (ValueError naming both ids), before anything moves.
         """
         checked = self._checked_ids(ids)
         if checked.size != np.asarray(ids).size:
             raise ValueError("relocate: ids must be distinct")
-        order = np.argsort(np.asarray(ids))
-        pos = _as_vectors("positions", np.asarray(positions, dtype=float).reshape(-1, 3)[order], checked.size, 3)
+        order = np.argsort(np.asarray(ids).reshape(-1))
+        pos = _as_vectors("positions", _rows(positions, checked.size, "positions")[order], checked.size, 3)
         vel = _as_vectors("velocities", None if velocities is None
-                          else np.asarray(velocities, dtype=float).reshape(-1, 3)[order], checked.size, 3)
+                          else _rows(velocities, checked.size, "velocities")[order], checked.size, 3)
+        self._refuse_overlaps(checked, pos)
         self.rebuilds += self._backend.relocate(checked, pos, vel)
         self._above_plate[checked] = pos[:, 2] >= 0.0
+
+    def _refuse_overlaps(self, moved: np.ndarray, pos: np.ndarray) -> None:
+        """ValueError if a new position (of the sorted ids ``moved``) lies on another particle:
+        centres closer than (r_i + r_j)(1 − MAX_OVERLAP_FRACTION), against the particles left in
+        place and among the moved ones. A KD-tree over the moved particles only."""
+        from scipy.spatial import cKDTree
+
+        radius = self.species_table.radii
+        keep = 1.0 - MAX_OVERLAP_FRACTION
+        r_moved = radius[self._species_of_id[moved]]
+        tree = cKDTree(pos)
+        for i, j in sorted(tree.query_pairs(2 * keep * float(r_moved.max()))):
+            if np.linalg.norm(pos[i] - pos[j]) < keep * (r_moved[i] + r_moved[j]):
+                raise ValueError(f"relocate: the new positions of particles {int(moved[i])} and {int(moved[j])} "
+                                 f"overlap (centres {np.linalg.norm(pos[i] - pos[j]):.3g} m apart)")
+        ids = self._backend.read("ids")
+        others = ~np.isin(ids, moved)
+        if not others.any():
+            return
+        ids, centres = ids[others], self._backend.read("pos")[others]
+        r_others = radius[self._species_of_id[ids]]
+        reach = keep * (float(r_moved.max()) + float(r_others.max()))
+        distance, _ = tree.query(centres, distance_upper_bound=reach)
+        near = np.flatnonzero(np.isfinite(distance))  # the few within reach of a moved particle
+        if near.size == 0:
+            return
+        gap = np.linalg.norm(centres[near, None, :] - pos[None, :, :], axis=2)  # (near, moved)
+        bad = np.argwhere(gap < keep * (r_others[near, None] + r_moved[None, :]))
+        if bad.size:
+            k, i = bad[np.lexsort((bad[:, 0], bad[:, 1]))[0]]
+            raise ValueError(f"relocate: the new position of particle {int(moved[i])} lies on particle "
+                             f"{int(ids[near[k]])} (centres {gap[k, i]:.3g} m apart, radii "
+                             f"{r_moved[i]:.3g} and {r_others[near[k]]:.3g} m)")
 
     def set_species(self, ids, species) -> None:
         """Change the species (radius, mass, inertia) of particles, e.g. the paper's size reduction.
