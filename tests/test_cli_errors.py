@@ -218,3 +218,49 @@ def test_info_names_an_unreadable_snapshot_and_goes_on(damage, finished, tmp_pat
     assert line.startswith("siloflow: warning: ") and "snapshots/000001.h5" in line, line
     assert f"snapshots  {count - 1}" in out
     assert file_tree(tmp_path) == before
+
+
+SMALL_TOML = """preset = "tiny"
+seed = 5
+[particles]
+count = 120
+[material]
+youngs_modulus = 1.2e7
+[silo]
+cylinder_radius = 0.125
+orifice_radius = 0.046875
+[protocol]
+gas_solid_fraction = 0.38
+settle_threshold = 1e-3
+settle_max_time = 0.3
+discharge_duration = 0.1
+[numerics]
+dt_fraction = 0.05
+[measurements]
+interval = 0.02
+[output]
+snapshot_interval = 0.02
+checkpoint_interval = 0.1
+"""
+
+
+@pytest.mark.parametrize("after", ["_snapshot", "_checkpoint"], ids=["before a checkpoint", "after a checkpoint"])
+def test_a_run_directory_removed_mid_run_is_named(after, tmp_path, capsys, monkeypatch):
+    """Someone deletes the run directory while the run writes: the line says so (not that the
+    run stopped before its first checkpoint), exit 2, nothing is left behind."""
+    original = getattr(SiloRun, after)
+
+    def then_remove(run, *args, **kw):
+        result = original(run, *args, **kw)
+        shutil.rmtree(run.directory, ignore_errors=True)
+        return result
+
+    monkeypatch.setattr(SiloRun, after, then_remove)
+    (tmp_path / "small.toml").write_text(SMALL_TOML)
+    out = tmp_path / "run"
+    before = file_tree(tmp_path)
+    capsys.readouterr()
+    assert main(["run", str(tmp_path / "small.toml"), "--out", str(out), "--plain", "--threads", "1"]) == 2
+    (line,) = capsys.readouterr().err.strip().splitlines()
+    assert line == f"siloflow: error: the run directory {out} was removed while the run wrote to it", line
+    assert file_tree(tmp_path) == before

@@ -599,6 +599,8 @@ class SiloRun:
             self._status(error=str(error))
             raise RunError(f"{self.directory}: {error}; the last checkpoint is intact") from None
         except OSError as error:
+            if not self.files.path.is_dir():  # not a missing checkpoint: the directory itself is gone
+                raise RunError(f"the run directory {self.directory} was removed while the run wrote to it") from None
             where = os_error_line(error, getattr(error, "filename", None) or self.directory)
             if checkpoints(self.files.checkpoints):
                 fix = "free space" if error.errno == errno.ENOSPC else "fix that"
