@@ -264,3 +264,27 @@ def test_a_run_directory_removed_mid_run_is_named(after, tmp_path, capsys, monke
     (line,) = capsys.readouterr().err.strip().splitlines()
     assert line == f"siloflow: error: the run directory {out} was removed while the run wrote to it", line
     assert file_tree(tmp_path) == before
+
+
+def test_too_little_memory_to_start_is_one_line(tmp_path):
+    """Under a tight address-space limit (ulimit -v) the imports fail: one line, exit 1, no
+    traceback. Limits from loose to tight; the first that fails at import (after the package's
+    own start, which no command line can catch) must give the line."""
+    import resource
+
+    def limited(mib):
+        return lambda: resource.setrlimit(resource.RLIMIT_AS, (mib * 2**20, resource.RLIM_INFINITY))
+
+    command = [sys.executable, "-c", "import sys; from siloflow.cli import main; sys.exit(main())", "info",
+               str(tmp_path / "nonexistent")]
+    for mib in range(480, 300, -20):
+        done = subprocess.run(command, capture_output=True, text=True, timeout=120, preexec_fn=limited(mib))
+        err = done.stderr.strip().splitlines()
+        if done.returncode == 2 and len(err) == 1 and "nonexistent" in err[0]:
+            continue  # enough memory: the usual answer
+        if "Traceback" in done.stderr and 'siloflow/__init__.py' in done.stderr and "cli.py" not in done.stderr:
+            break  # failed inside the package's own first import: before the command line runs
+        assert done.returncode == 1 and len(err) == 1, (mib, done.stderr[-2000:])
+        assert err[0].startswith("siloflow: error: not enough memory to start (address space limited to "), err
+        return
+    pytest.skip("no address-space limit here makes the command line's imports fail after the package's start")

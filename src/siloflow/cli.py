@@ -8,20 +8,57 @@ import json
 import math
 import os
 import re
+import resource  # here, not when memory runs out: loading it then fails too
 import sys
 import time
 import warnings
 from pathlib import Path
 
-from rich.console import Console
-from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
-from . import DEVICES, __version__, resolve_device, threading_info
-from .experiments import (PRESETS, CheckpointError, ConfigError, RunError, RunFinished, SiloRun, checkpoints, load_config,
-                          run_directory_info, thread_shares)
-from .io import RunDirectory, SnapshotSeries, is_liggghts_dump, refuse_unless_regular, snapshot_to_vtu
-from .io.rundir import os_error_line
-from .io.snapshots import Unreadable
+
+def _start_failure(error: BaseException) -> str | None:
+    """The one line for a failure to load what the command needs for want of memory (a tight
+    ``ulimit -v``: a MemoryError, or a dependency's ImportError such as "failed to map segment
+    from shared object"); None for anything else (a missing module, a siloflow bug)."""
+    if isinstance(error, ImportError) and (isinstance(error, ModuleNotFoundError) or
+                                           (error.name or "").split(".")[0] == "siloflow"):
+        return None
+    if not isinstance(error, (MemoryError, ImportError, OSError)):
+        return None
+    limit = resource.getrlimit(resource.RLIMIT_AS)[0]
+    if not isinstance(error, MemoryError) and limit == resource.RLIM_INFINITY:
+        return None  # no address-space limit: not a matter of memory
+    where = f"address space limited to {limit / 2**20:.0f} MiB (ulimit -v); " if limit != resource.RLIM_INFINITY else ""
+    cause = " ".join(str(error).split()) or "no details"
+    return f"not enough memory to start ({where}{type(error).__name__}: {cause})"
+
+
+def _importing(error: BaseException) -> bool:
+    """Whether ``error`` was raised while a module was being imported."""
+    tb = error.__traceback__
+    while tb is not None:
+        if tb.tb_frame.f_code.co_filename.startswith("<frozen importlib"):
+            return True
+        tb = tb.tb_next
+    return False
+
+
+try:  # what the commands need; under a tight memory limit, main() says so in one line
+    from rich.console import Console
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+    from . import DEVICES, __version__, resolve_device, threading_info
+    from .experiments import (PRESETS, CheckpointError, ConfigError, RunError, RunFinished, SiloRun, checkpoints,
+                              load_config, run_directory_info, thread_shares)
+    from .io import RunDirectory, SnapshotSeries, is_liggghts_dump, refuse_unless_regular, snapshot_to_vtu
+    from .io.rundir import os_error_line
+    from .io.snapshots import Unreadable
+except (MemoryError, ImportError, OSError) as _error:
+    _START_FAILURE = _start_failure(_error)
+    if _START_FAILURE is None:
+        raise
+else:
+    _START_FAILURE = None
 
 
 def _line(v: dict) -> str:
@@ -626,6 +663,20 @@ def _warning_line(message, category, filename, lineno, line=None) -> str:
 
 
 def main(argv=None) -> int:
+    try:
+        return _main(argv)
+    except (MemoryError, ImportError) as error:  # loading a dependency (parser() and commands import lazily)
+        line = _start_failure(error) if isinstance(error, ImportError) or _importing(error) else None
+        if line is None:
+            raise
+        print(f"siloflow: error: {line}", file=sys.stderr)
+        return 1
+
+
+def _main(argv) -> int:
+    if _START_FAILURE is not None:
+        print(f"siloflow: error: {_START_FAILURE}", file=sys.stderr)
+        return 1
     warnings.formatwarning = _warning_line  # one line, not the source line that raised it
     try:
         args = parser().parse_args(_join_signed(sys.argv[1:] if argv is None else list(argv)))
@@ -642,7 +693,9 @@ def main(argv=None) -> int:
             return _quiet_pipe()
         print(f"siloflow: error: {os_error_line(error, error.filename or '')}", file=sys.stderr)
         return 2
-    except MemoryError:
+    except MemoryError as error:
+        if _importing(error):
+            raise  # main() names it as a start that failed
         print(f"siloflow: error: out of memory running `siloflow {args.command}`", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
