@@ -288,3 +288,26 @@ def test_too_little_memory_to_start_is_one_line(tmp_path):
         assert err[0].startswith("siloflow: error: not enough memory to start (address space limited to "), err
         return
     pytest.skip("no address-space limit here makes the command line's imports fail after the package's start")
+
+
+@pytest.mark.parametrize("existing", [False, True], ids=["new directory", "existing empty directory"])
+def test_out_of_memory_before_the_first_checkpoint_leaves_nothing(existing, tmp_path, capsys, monkeypatch):
+    """The engine cannot be allocated: one line, exit 2, and the run's directory (or, in a
+    directory that was there before, the files it wrote) removed, as for a full disk."""
+    from siloflow.engine.engine import Engine
+
+    def no_memory(self, *args, **kw):
+        raise MemoryError
+
+    monkeypatch.setattr(Engine, "__init__", no_memory)
+    (tmp_path / "small.toml").write_text(SMALL_TOML)
+    out = tmp_path / "run"
+    if existing:
+        out.mkdir()
+    before = file_tree(tmp_path)
+    capsys.readouterr()
+    assert main(["run", str(tmp_path / "small.toml"), "--out", str(out), "--plain", "--threads", "1"]) == 2
+    (line,) = capsys.readouterr().err.strip().splitlines()
+    assert line.startswith("siloflow: error: out of memory before the first checkpoint of the run; ") and \
+        str(out) in line, line
+    assert file_tree(tmp_path) == before

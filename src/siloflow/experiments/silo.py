@@ -609,6 +609,12 @@ class SiloRun:
             if self._made:  # nothing worth keeping yet: leave no half-made directory behind
                 _undo(self.files, True)
             raise RunError(f"{where}; the run stopped before its first checkpoint") from None
+        except MemoryError:
+            if checkpoints(self.files.checkpoints):
+                raise  # the last checkpoint is intact
+            _undo(self.files, self._made)  # nothing worth keeping yet: as if the run had not started
+            done = "made for it, was removed" if self._made else "holds none of its files any more"
+            raise RunError(f"out of memory before the first checkpoint of the run; {self.directory}, {done}") from None
         finally:
             self.reporter.stop()
             self.files.lock.release()
