@@ -734,6 +734,9 @@ def main() -> int:
     p.add_argument("--only", default="")
     p.add_argument("--json", type=Path, help="also write every case's result here")
     args = p.parse_args()
+    # a sweep started in the background (`cmd &`) ignores SIGINT and its cases would inherit that:
+    # a handler (unlike SIG_IGN) is reset to the default in the children
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     started = time.monotonic()
     chosen = [c for c in cases() if args.only.lower() in c.name.lower()]
     print(f"{len(chosen)} cases", flush=True)
