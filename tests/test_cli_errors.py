@@ -125,6 +125,15 @@ CASES = [
      ["export-vtu", run_copy(r, t), "--out", str(t / "pipe"), "--force"], "pipe is not a regular file"),
     ("cg --force onto a directory", lambda t, r: (t / "dir").mkdir() or
      ["cg", run_copy(r, t), "--width", "1rb", "--out", str(t / "dir"), "--force"], "dir is a directory"),
+    ("export --force onto the run's snapshot", lambda t, r: ["export-vtu", run_copy(r, t), "--out",
+                                                            str(t / "copy" / "snapshots" / "000000.h5"), "--force"],
+     "an output never replaces what it reads"),
+    ("cg --force onto the run's config", lambda t, r: ["cg", run_copy(r, t), "--width", "1rb", "--out",
+                                                       str(t / "copy" / "config.toml"), "--force"],
+     "an output never replaces what it reads"),
+    ("cg --force onto its dump", lambda t, r: shutil.copy(LIGGGHTS_BED, t / "bed.dump") and
+     ["cg", str(t / "bed.dump"), "--width", "0.004", "--out", str(t / "bed.dump"), "--force"],
+     "an output never replaces what it reads"),
     ("cg --force onto a link", lambda t, r: (t / "target.nc").write_text("x") and (t / "link.nc").symlink_to(
         t / "target.nc") or ["cg", run_copy(r, t), "--width", "1rb", "--out", str(t / "link.nc"), "--force"],
      "link.nc is a symbolic link"),

@@ -283,10 +283,23 @@ def _cmd_export(args) -> int:
     contacts = out.with_name(out.stem + "-contacts.vtu") if args.contacts else None
     for target in (out, contacts) if contacts else (out,):
         refuse_unless_regular(target)
+        _refuse_input_file(target, [series.path.parent], ".vtu")
     for written in snapshot_to_vtu(snapshot, out, contacts):
         print(f"wrote {written} (snapshot {snapshot.index} of {len(entries)}, t = {snapshot.time:.6g} s, "
               f"{snapshot.phase})")
     return 0
+
+
+def _refuse_input_file(out: Path, inputs: list[Path], suffix: str) -> None:
+    """An output never replaces what the command reads: the input file itself, or, inside an input
+    run directory, any file but one of the command's own kind (``suffix``)."""
+    if not out.exists():
+        return
+    target = out.resolve()
+    for source in inputs:
+        source = source.resolve()
+        if target == source or (source.is_dir() and source in target.parents and target.suffix != suffix):
+            raise RunError(f"--out {out} is a file of the input {source}: an output never replaces what it reads")
 
 
 def _cmd_cg(args) -> int:
@@ -315,6 +328,7 @@ def _cmd_cg(args) -> int:
         raise RunError(f"{origin}: {error}") from None
     out = Path(args.out) if args.out else source.path.parent / "fields.nc"
     refuse_unless_regular(out)
+    _refuse_input_file(out, [Path(p) for p in (args.source, args.pairs, args.walls) if p], ".nc")
     if out.exists() and not args.force:  # before the work, not after it
         raise RunError(f"{out} exists; pass --force to overwrite it")
     if not out.parent.is_dir():
