@@ -45,7 +45,7 @@ DECAY_TOLERANCE = 0.2           # λ/R of the exponential growth, relative to it
 LINEAR_R2 = 0.9                 # r² of a line through ln p_k
 FREE_FALL_TOLERANCE = 0.25      # the axis' mean-field acceleration below h_c over g
 KINETIC_TO_CONTACT = 0.01       # "several orders of magnitude": at least two
-EQUAL_SPECIES = 0.25            # species' values equal within 25 % of their mean above h_m
+EQUAL_ACROSS_TYPES = 0.25            # species' values equal within 25 % of their mean above h_m
 H_M_TREND_TOLERANCE = 0.2       # change of h_m across the apertures, relative to its mean
 CUBE_TOLERANCE = 0.3            # |n − 3| in φ_j ∝ r_j^n (10 % of the exponent)
 NO_UNCERTAINTY = "no uncertainty (the field files keep no per-block averages)"
@@ -334,7 +334,7 @@ def log_slope(radius, values) -> float:
     return float(np.polyfit(np.log(r), np.log(y), 1)[0])
 
 
-def equal_above(z, per_species, tolerance: float = EQUAL_SPECIES) -> float:
+def equal_above(z, per_species, tolerance: float = EQUAL_ACROSS_TYPES) -> float:
     """h_m: the lowest height above which every species' value (rows: species; columns: z) is
     within ``tolerance`` of their mean at every z (NaN if that never holds at the top)."""
     z = np.asarray(z, float)

@@ -52,14 +52,20 @@ def _table(header: list[str], rows: list[list[str]]) -> str:
     return f"<table><tr>{head}</tr>{body}</table>"
 
 
-def _versions() -> dict:
-    out = {"python": platform.python_version(), "platform": platform.platform(), "cores": os.cpu_count()}
-    for name in PACKAGES:
+def package_versions(names) -> dict:
+    """The installed version of each named distribution ("not installed" where absent)."""
+    out = {}
+    for name in names:
         try:
             out[name] = version(name)
         except PackageNotFoundError:
             out[name] = "not installed"
     return out
+
+
+def _versions() -> dict:
+    return {"python": platform.python_version(), "platform": platform.platform(), "cores": os.cpu_count(),
+            **package_versions(PACKAGES)}
 
 
 def draw_figures(results: SweepResults, directory: Path) -> dict[int, Path | str]:

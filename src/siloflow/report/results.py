@@ -752,13 +752,13 @@ def _equal_species(results: SweepResults, rows: list[dict]) -> list[dict]:
         noise = float(np.nanmedian(_rows(axis_band(ds["partial_kinetic_pressure_uncertainty"], R), top / 2, top)[1]
                                    / np.abs(p))) if "partial_kinetic_pressure_uncertainty" in ds else math.nan
         for name, hm, dhm in zip(readings, h, sigma):
-            verdict = F.UNMEASURABLE if not noise <= F.EQUAL_SPECIES else F.HOLDS if math.isfinite(hm) else F.FAILS
+            verdict = F.UNMEASURABLE if not noise <= F.EQUAL_ACROSS_TYPES else F.HOLDS if math.isfinite(hm) else F.FAILS
             per_reading[name][r["aperture"]] = {"h_m": float(hm), "h_m_uncertainty": float(dhm), "h_m_over_R": hm / R,
                                                 "relative_noise": noise, "verdict": verdict}
     out = []
     for number, name, figure in (("6c", "p_j", "Fig. 11b"), ("6d", "p_j/φ_j", "Fig. 12")):
         entries = per_reading[name]
-        criterion = (f"an h_m below the bulk top above which every species' {name} is within {F.EQUAL_SPECIES:g} of "
+        criterion = (f"an h_m below the bulk top above which every species' {name} is within {F.EQUAL_ACROSS_TYPES:g} of "
                      f"their mean, for every aperture")
         if entries:
             shown = results.main_aperture if results.main_aperture in entries else next(iter(entries))

@@ -31,12 +31,12 @@ import os
 import platform
 import shutil
 import subprocess
-from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 
 import numpy as np
 
 from ..io.durable import fsync_directory, refuse_unless_regular, write_atomic
+from .html import package_versions
 from .convergence import (build_convergence, convergence_html, convergence_json, draw_convergence_figures,
                           load_sweep_tables, ordered)
 
@@ -92,13 +92,7 @@ def profiles(path: str | Path) -> dict[str, bytes]:
 
 # ------------------------------------------------------------------ provenance
 def _versions() -> dict:
-    out = {"python": platform.python_version()}
-    for name in VERSIONS:
-        try:
-            out[name] = version(name)
-        except PackageNotFoundError:
-            out[name] = "not installed"
-    return out
+    return {"python": platform.python_version(), **package_versions(VERSIONS)}
 
 
 def _git_head() -> dict:

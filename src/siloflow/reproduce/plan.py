@@ -147,6 +147,13 @@ def _triplet(reference: float) -> list[float]:
     return [round(reference * f, 4) for f in (1.0, R_M_OVER_R_B, R_S_OVER_R_B)]
 
 
+def _wide(count: int, cylinder: float) -> dict:
+    """medium's bed and triplet in a silo of ``cylinder`` r_b, one remove run at the reference."""
+    return {"run_preset": "tiny", "run": {"particles": {"count": count}, "silo": {"cylinder_radius": cylinder / 64}},
+            "reference_aperture": 8.0, "apertures": _triplet(8.0), "remove_apertures": [8.0],
+            "widths": [0.5, 1.0, 2.0], "remove_duration": 1.2, "reinsert_duration": 1.2, "snapshot_interval": 0.025}
+
+
 PLANS: dict[str, dict] = {
     # 3,000 particles in R_c = 12 r_b (the run preset tiny with a wider silo); 12 r_x scaled by
     # 7/12, so that the smallest aperture, 7 × 9/16 = 3.94 r_b, still flows (3.4 r_b clogs);
@@ -175,20 +182,8 @@ PLANS: dict[str, dict] = {
     # apertures are medium's triplet standing for 12 r_b, 12 r_m, 12 r_s; in these silos R_c/R is
     # 3-5.3 and 4-7.1 (the paper's 5.3-9.5). One remove run, at the reference aperture, gives W_r
     # and φ_bulk; W_f comes from every reinsert run.
-    "rc24": {
-        "run_preset": "tiny",
-        "run": {"particles": {"count": 24_000}, "silo": {"cylinder_radius": 24 / 64}},
-        "reference_aperture": 8.0, "apertures": _triplet(8.0), "remove_apertures": [8.0],
-        "widths": [0.5, 1.0, 2.0],
-        "remove_duration": 1.2, "reinsert_duration": 1.2, "snapshot_interval": 0.025,
-    },
-    "rc32": {
-        "run_preset": "tiny",
-        "run": {"particles": {"count": 42_000}, "silo": {"cylinder_radius": 32 / 64}},
-        "reference_aperture": 8.0, "apertures": _triplet(8.0), "remove_apertures": [8.0],
-        "widths": [0.5, 1.0, 2.0],
-        "remove_duration": 1.2, "reinsert_duration": 1.2, "snapshot_interval": 0.025,
-    },
+    "rc24": _wide(24_000, 24),
+    "rc32": _wide(42_000, 32),
     # 30,000 particles in R_c = 20 r_b; 12 r_x scaled by 3/4; hours on a CPU.
     "small": {
         "run_preset": "small",
