@@ -105,8 +105,10 @@ def _fields(path: Path, cylinder: float, scale: float) -> xr.Dataset:
     return ds
 
 
-def make_sweep(root: Path, name: str, cylinder: float, particles: int, apertures: list[float], rows: list[dict]):
-    """A sweep directory as siloflow reproduce leaves it, minus the snapshots and most fields."""
+def make_sweep(root: Path, name: str, cylinder: float, particles: int, apertures: list[float], rows: list[dict],
+               youngs_modulus: float | None = None):
+    """A sweep directory as siloflow reproduce leaves it, minus the snapshots and most fields (its
+    runs' config and resolved contact table only with ``youngs_modulus``: k_n = Y × 1e-3 m)."""
     d = root / name
     (d / "figures").mkdir(parents=True)
     manifest = {"apertures": apertures, "reference_apertures": [max(apertures)], "widths": [0.5],
@@ -129,6 +131,10 @@ def make_sweep(root: Path, name: str, cylinder: float, particles: int, apertures
             (run / "snapshots").mkdir(parents=True)
             (run / "summary.json").write_text(json.dumps({"flow": {}, "outlet_mode": m}))
             (run / "snapshots" / "big.h5").write_bytes(b"0" * 1000)
+            if youngs_modulus is not None:
+                (run / "config.toml").write_text(f"[material]\nyoungs_modulus = {youngs_modulus!r}\n")
+                (run / "resolved.json").write_text(json.dumps({"contact": {"k_n": [[youngs_modulus * 1e-3]]},
+                                                               "dt": 1e-6}))
         _fields(d / f"fields/R{a:g}rb-w0p5rb.nc", cylinder * R_B, a)
     return d
 
@@ -207,6 +213,46 @@ def test_the_figures_draw_every_point_with_its_error_and_the_band(two_sweeps):
     assert segment[0][1] == pytest.approx(0.18) and segment[1][1] == pytest.approx(0.22)
     band = [p for p in ax.patches if p.get_label() == "the paper's band"]
     assert band and band[0].get_y() == pytest.approx(0.0) and band[0].get_height() == pytest.approx(0.05)
+
+
+def test_a_stiffer_copy_of_a_silo_is_a_stiffness_check_not_a_size(two_sweeps, tmp_path, capsys):
+    """Two soft sweeps of two sizes and a stiff copy of the small one: the convergence rows hold the
+    soft ones; the stiffness check compares the small silo at both moduli, with κ = k_n/(p d)."""
+    root = tmp_path / "moduli"
+    apertures = [4.0, 6.0]
+
+    def rows(value_3b, sigma_3b, phi):
+        return [_row("3b", value_3b, sigma_3b, F.FAILS, [6.0]), _row("1b", phi, 0.001, F.HOLDS, apertures)]
+
+    soft = make_sweep(root, "soft", 12.0, 3_000, apertures, rows(0.2, 0.02, 0.594), youngs_modulus=1.2e8)
+    stiff = make_sweep(root, "stiff", 12.0, 3_000, [6.0], rows(0.1, 0.02, 0.594), youngs_modulus=1.2e9)
+    wide = make_sweep(root, "wide", 24.0, 24_000, apertures, rows(0.1, 0.01, 0.6), youngs_modulus=1.2e8)
+    table = build_convergence([load_sweep_tables(d) for d in (stiff, wide, soft)])
+    assert [s["name"] for s in table["sweeps"]] == ["soft", "wide"]
+    assert {p["sweep"] for r in table["rows"] for p in r["points"]} == {"soft", "wide"}
+    (check,) = table["stiffness"]
+    assert [s["name"] for s in check["sweeps"]] == ["soft", "stiff"] and check["apertures"] == [6.0]
+    # the fake fields' contact pressure is 100 z + 50 Pa: 50 Pa on the orifice plane
+    for s, modulus in zip(check["sweeps"], (1.2e8, 1.2e9)):
+        assert s["youngs_modulus"] == modulus and s["pressure"] == pytest.approx(50.0)
+        assert s["kappa"] == pytest.approx(modulus * 1e-3 / (50.0 * 2 * R_B))
+    by_number = {r["number"]: r for r in check["rows"]}
+    soft_3b, stiff_3b = by_number["3b"]["values"]
+    assert (soft_3b["value"], stiff_3b["value"]) == (0.2, 0.1)
+    assert stiff_3b["z"] == pytest.approx(-0.1 / math.hypot(0.02, 0.02)) and stiff_3b["changed"]
+    assert not by_number["1b"]["values"][1]["changed"]  # the same φ_bulk at both moduli
+    assert "changed by ≥ 2 σ: 3b" in table["summary"] and "unchanged within 2 σ: 1b" in table["summary"]
+    # collected: the material travels with the sweep, and the rebuild gives the same table
+    out = tmp_path / "validation"
+    code, _, err = _run(capsys, "validate", soft, stiff, wide, "--out", out)
+    assert code == 0, err
+    assert json.loads((out / "stiff" / "material.json").read_text())["normal_stiffness"] == pytest.approx(1.2e6)
+    assert json.loads(convergence_json(build_convergence(collected_sweeps(out)))) == \
+        json.loads((out / "convergence.json").read_text())
+    assert "Stiffness check" in (out / "convergence.html").read_text()
+    # without a base sweep of its silo, a sweep at another modulus is a size of its own
+    alone = build_convergence([load_sweep_tables(d) for d in (stiff, wide)])
+    assert [s["name"] for s in alone["sweeps"]] == ["stiff", "wide"] and "stiffness" not in alone
 
 
 def _run(capsys, *args):

@@ -40,10 +40,12 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from matplotlib import rc_context
 from matplotlib.figure import Figure
 
 from ..analysis import findings as F
 from .html import STYLE, VERDICT_STYLE, _finite, _fmt, _table
+from .stiffness import build_stiffness, split_by_stiffness, stiffness_html, stiffness_summary, sweep_material
 
 TREND_SIGMA = 2.0  # |z| of the change of the excess from the smallest to the largest size
 TOWARD, AWAY, FLAT, UNDECIDED = "toward the paper", "away", "flat", "–"
@@ -109,11 +111,13 @@ def _num(x) -> float:
 
 @dataclass
 class SweepTables:
-    """What the convergence view reads of one sweep: its name, ``tables.json`` and ``sweep.json``."""
+    """What the convergence view reads of one sweep: its name, ``tables.json``, ``sweep.json`` and
+    its material (:func:`siloflow.report.stiffness.sweep_material`; None where unknown)."""
     name: str
     directory: Path
     tables: dict
     manifest: dict
+    material: dict | None = None
 
     @property
     def particles(self) -> int:
@@ -141,7 +145,8 @@ class SweepTables:
         return {"name": self.name, "particles": self.particles, "R_c_over_r_b": self.cylinder,
                 "reference_aperture": self.reference, "R_c_over_R_reference": self.size(self.reference),
                 "apertures": list(self.manifest["apertures"]),
-                "R_c_over_R": [self.size(a) for a in self.manifest["apertures"]]}
+                "R_c_over_R": [self.size(a) for a in self.manifest["apertures"]],
+                "youngs_modulus": None if self.material is None else self.material.get("youngs_modulus")}
 
 
 def load_sweep_tables(directory: str | Path, name: str | None = None) -> SweepTables:
@@ -166,7 +171,8 @@ def load_sweep_tables(directory: str | Path, name: str | None = None) -> SweepTa
             raise ValueError(f"{directory / 'sweep.json'} has no {key!r}")
     if not isinstance(tables.get("findings"), list):
         raise ValueError(f"{directory / 'tables.json'} has no findings table")
-    return SweepTables(name or directory.resolve().name, directory, tables, manifest)
+    return SweepTables(name or directory.resolve().name, directory, tables, manifest,
+                       sweep_material(directory, manifest))
 
 
 def ordered(sweeps: list[SweepTables]) -> list[SweepTables]:
@@ -318,12 +324,15 @@ def extrapolate(points: list[dict], target: Target | None, decided: dict) -> dic
 def build_convergence(sweeps: list[SweepTables]) -> dict:
     """The convergence table of ``sweeps``: the sweeps (smallest silo first), the rule, and one
     entry per findings row with its band, the row's value ± σ and verdict in each sweep, its
-    points against R_c/R, the trend and the extrapolation; and the summary in words."""
+    points against R_c/R, the trend and the extrapolation; the stiffness check where some sweeps
+    are stiffness variants of others (:mod:`.stiffness`: they are left out of the rows); and the
+    summary in words."""
     if not sweeps:
         raise ValueError("no sweep to compare")
     names = [s.name for s in sweeps]
     if len(set(names)) != len(names):
         raise ValueError(f"two sweeps have the same name {next(n for n in names if names.count(n) > 1)!r}")
+    sweeps, variants = split_by_stiffness(ordered(sweeps))
     sweeps = ordered(sweeps)
     numbers: list[str] = []
     for s in sweeps:
@@ -352,6 +361,9 @@ def build_convergence(sweeps: list[SweepTables]) -> dict:
         rows.append(entry)
     out = {"sweeps": [s.info() for s in sweeps], "rule": RULE, "rows": rows}
     out["summary"] = summary(out)
+    if variants:
+        out["stiffness"] = build_stiffness(sweeps, variants, row_points)
+        out["summary"] += " " + stiffness_summary(out["stiffness"])
     return out
 
 
@@ -523,7 +535,8 @@ def draw_convergence_figures(table: dict, directory: Path, write=None) -> dict[s
         fig = group_figure(table, group)
         for suffix, metadata in (("png", {"Software": None}), ("svg", {"Date": None})):
             buffer = io.BytesIO()
-            fig.savefig(buffer, format=suffix, dpi=110, metadata=metadata)
+            with rc_context({"svg.hashsalt": "siloflow"}):  # the same ids each time: no diff without a change
+                fig.savefig(buffer, format=suffix, dpi=110, metadata=metadata)
             path = directory / f"convergence_{group}.{suffix}"
             (write or (lambda p, b: p.write_bytes(b)))(path, buffer.getvalue())
         drawn[group] = directory / f"convergence_{group}.png"
@@ -588,7 +601,7 @@ def convergence_html(table: dict, figures: dict[str, str], links: dict[str, str]
              "standard error for each, else at the reference aperture (the one standing for the paper's 12 r_b). "
              f"The trend compares the excess over the paper's band at the largest x with that at the smallest, in "
              f"standard errors: {html.escape(table['rule'])}.</p>",
-             _table(head, body), "<h2>Figures</h2>"]
+             _table(head, body), stiffness_html(table.get("stiffness", []), _fmt, _table), "<h2>Figures</h2>"]
     for group, path in figures.items():
         parts.append(f"<figure id='figure-{group}'><img alt='findings {group}' src='{html.escape(path)}'>"
                      f"<figcaption>Findings {group} ({html.escape(GROUPS.get(group, ''))}) against R_c/R: one marker "

@@ -8,6 +8,7 @@
                                   are in report.html, not copied again)
     DIR/<sweep>/runs/<run>/summary.json   each discharge's summary
     DIR/<sweep>/profiles/<fields>-axis.csv, -orifice.csv   profiles of the main fields
+    DIR/<sweep>/material.json     Young's modulus, contact model, k_n of two big particles, Δt
     DIR/<sweep>/provenance.json   versions, commit, the command lines
 
 No snapshot, checkpoint or field file is copied. The profiles: along the axis r = 0 against z, and
@@ -39,6 +40,7 @@ from ..io.durable import fsync_directory, refuse_unless_regular, write_atomic
 from .html import package_versions
 from .convergence import (build_convergence, convergence_html, convergence_json, draw_convergence_figures,
                           load_sweep_tables, ordered)
+from .stiffness import MATERIAL_FILE
 
 MARK = "validation.json"
 PROFILE_FIELDS = ("solid_fraction", "velocity_z", "kinetic_pressure", "contact_pressure")
@@ -231,6 +233,8 @@ def _assemble(sweep: Path, staging: Path, name: str, tables, command) -> None:
             _put(staging / "profiles" / f"{stem}-{kind}.csv", data)
         with xr.open_dataset(path, engine="h5netcdf") as ds:
             field_versions.append(str(ds.attrs.get("siloflow_version", "not recorded")))
+    if tables.material is not None:
+        _put(staging / MATERIAL_FILE, _json(tables.material))
     _put(staging / "provenance.json", _json(provenance(sweep, name, command, field_versions)))
 
 
