@@ -1,7 +1,9 @@
 """Configuration: presets, overrides, and one clear line for each kind of bad input."""
 
+import os
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -59,7 +61,7 @@ BAD = [
     ({"material": {"friction": -0.1}}, "material.friction = -0.1"),
     ({"silo": {"orifice_radius": 0.2}}, "silo.orifice_radius = 0.2 m must be smaller than silo.cylinder_radius"),
     ({"silo": {"cylinder_radius": 0.01}}, "do not fit in silo.cylinder_radius = 0.01"),
-    ({"particles": {"radii": [0.2, 0.1]}}, "do not fit in silo.cylinder_radius"),
+    ({"particles": {"radii": [0.2, 0.1], "big_radius": 0.2}}, "do not fit in silo.cylinder_radius"),
     ({"particles": {"radii": [0.01, 0.01]}}, "particles.radii = [0.01, 0.01]: radii must be distinct"),
     ({"silo": {"height": 0.5}}, "particles.count = 2000 cannot fit"),
     ({"numerics": {"dt": 1e-3}}, "numerics.dt = 0.001 gives"),
@@ -68,6 +70,11 @@ BAD = [
     ({"protocol": {"gas_solid_fraction": 0.6}}, "protocol.gas_solid_fraction = 0.6"),
     ({"measurements": {"interval": 1e-7}}, "measurements.interval = 1e-07 s is shorter than the time step"),
     ({"preset": "huge"}, "preset = 'huge' conflicts"),
+    ({"particles": {"count": 3}}, "particles.count = 3 is fewer than the 7 species"),
+    ({"particles": {"count": 1, "radii": [0.01, 0.005]}}, "particles.count = 1 is fewer than the 2 species"),
+    ({"seed": 2**64}, "seed = 18446744073709551616"),
+    ({"particles": {"radii": [0.03, 0.02]}}, "particles.radii = [0.03, 0.02] holds 0.03 m, larger than "
+                                              "particles.big_radius = 0.015625 m"),
 ]
 
 
@@ -104,3 +111,47 @@ def test_cli_bad_config_leaves_existing_output_alone(tmp_path):
         assert result.stderr.count("\n") == 1 and message in result.stderr
         assert (out / "flow.csv").read_text() == "precious\n"
         assert sorted(p.name for p in out.iterdir()) == ["flow.csv"]
+
+
+def _fifo(path):
+    os.mkfifo(path)
+    return path
+
+
+def _written(data: bytes):
+    def make(path):
+        path.write_bytes(data)
+        return path
+    return make
+
+
+# (id, the config path made from a free path in a temporary directory, what the line must name)
+BAD_FILES = [
+    ("/dev/zero", lambda path: Path("/dev/zero"), "config file '/dev/zero' is a device"),
+    ("/dev/null", lambda path: Path("/dev/null"), "config file '/dev/null' is a device"),
+    ("a FIFO", _fifo, "c.toml' is a FIFO"),
+    ("a directory", lambda path: path.mkdir() or path, "c.toml' is a directory"),
+    ("over a MiB", _written(b"#" * (2 << 20) + b"\n"), "c.toml' is larger than 1 MiB"),
+    ("a 5000-digit count", _written(b'preset = "tiny"\n[particles]\ncount = ' + b"9" * 5000 + b"\n"),
+     "c.toml: particles.count = 999999999999… (5000 digits) has more digits than Python reads"),
+    ("a 5000-digit seed in an array", _written(b"seed = [" + b"1" * 5000 + b"]\n"),
+     "c.toml: seed[0] = 111111111111… (5000 digits)"),
+]
+
+
+@pytest.mark.parametrize("make, message", [c[1:] for c in BAD_FILES], ids=[c[0] for c in BAD_FILES])
+def test_a_config_that_is_no_regular_small_file_is_refused_without_reading_it(make, message, tmp_path):
+    """A FIFO or a device would block or never end: refused by its kind, at once, in one line."""
+    path = make(tmp_path / "c.toml")
+    with pytest.raises(ConfigError) as error:
+        load_config(path)
+    assert "\n" not in str(error.value) and message in str(error.value)
+
+
+def test_a_plan_file_is_read_as_a_config_is(tmp_path):
+    from siloflow.reproduce import PlanError, make_plan
+
+    with pytest.raises(PlanError, match="plan file '.*p.toml' is a FIFO"):
+        make_plan(path=_fifo(tmp_path / "p.toml"))
+    with pytest.raises(PlanError, match="plan file '/dev/zero' is a device"):
+        make_plan(path="/dev/zero")

@@ -10,6 +10,9 @@ from __future__ import annotations
 import copy
 import math
 import os
+import re
+import stat
+import sys
 import tomllib
 from pathlib import Path
 from typing import Literal
@@ -138,7 +141,8 @@ class OutputConfig(_Section):
 
 class Config(_Section):
     preset: str | None = None
-    seed: int = Field(1, ge=0, description="seed of the run's random numbers")
+    seed: int = Field(1, ge=0, le=2**63 - 1, description="seed of the run's random numbers (a TOML integer: "
+                                                        "64-bit, so that config.toml reads back anywhere)")
     particles: ParticlesConfig = ParticlesConfig()
     material: MaterialConfig = MaterialConfig()
     silo: SiloConfig = SiloConfig()
@@ -156,7 +160,15 @@ class Config(_Section):
                 raise ValueError(f"particles.radii contains {bad[0]!r}: radii must be positive (m)")
             if len(set(p.radii)) != len(p.radii):
                 raise ValueError(f"particles.radii = {p.radii!r}: radii must be distinct")
-        _check_memory(p.count, len(p.radii) if p.radii is not None else p.species_count)
+            if max(p.radii) > p.big_radius:  # r_b is the largest species: the unit of rb lengths and apertures
+                raise ValueError(f"particles.radii = {p.radii!r} holds {max(p.radii)!r} m, larger than "
+                                 f"particles.big_radius = {p.big_radius!r} m (r_b, the largest species): "
+                                 "set big_radius to the largest radius")
+        species = len(p.radii) if p.radii is not None else p.species_count
+        if p.count < species:  # a species with no particle: its fields and fractions are undefined
+            raise ValueError(f"particles.count = {p.count} is fewer than the {species} species: give at least "
+                             "one particle per species")
+        _check_memory(p.count, species)
         r_gas = self.gas_radius
         if gas_sites_per_layer(r_gas, s.cylinder_radius) == 0:
             raise ValueError(f"particles of radius {r_gas!r} m do not fit in silo.cylinder_radius = "
@@ -374,25 +386,92 @@ def config_from_dict(data: dict, source: str = "config", preset: str | None = No
         raise ConfigError(validation_message(error, source)) from None
 
 
+MAX_CONFIG_BYTES = 1 << 20  # a config is a page of keys; more is not one (and /dev/zero never ends)
+
+
+def read_config_bytes(path: Path, what: str = "config file") -> bytes:
+    """The bytes of a TOML file, refused in one line unless it is a regular file of at most
+    :data:`MAX_CONFIG_BYTES`: a FIFO or a device would block or never end."""
+    try:  # non-blocking, so that opening a FIFO does not wait for a writer
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK)
+    except FileNotFoundError:
+        raise ConfigError(f"{what} {str(path)!r} does not exist") from None
+    except IsADirectoryError:
+        raise ConfigError(f"{what} {str(path)!r} is a directory") from None
+    except OSError as error:
+        raise ConfigError(f"{what} {str(path)!r}: {error.strerror or error}") from None
+    mode = os.fstat(fd).st_mode
+    if not stat.S_ISREG(mode):
+        os.close(fd)
+        if stat.S_ISDIR(mode):
+            raise ConfigError(f"{what} {str(path)!r} is a directory")
+        kind = ("a FIFO" if stat.S_ISFIFO(mode) else "a device" if stat.S_ISCHR(mode) or stat.S_ISBLK(mode)
+                else "a socket" if stat.S_ISSOCK(mode) else "not a regular file")
+        raise ConfigError(f"{what} {str(path)!r} is {kind}: give a regular TOML file")
+    with os.fdopen(fd, "rb") as f:
+        try:
+            data = f.read(MAX_CONFIG_BYTES + 1)
+        except OSError as error:
+            raise ConfigError(f"{what} {str(path)!r}: {error.strerror or error}") from None
+    if len(data) > MAX_CONFIG_BYTES:
+        raise ConfigError(f"{what} {str(path)!r} is larger than {MAX_CONFIG_BYTES >> 20} MiB: too large to be one")
+    return data
+
+
+def parse_toml(data: bytes, path: Path, what: str = "config file") -> dict:
+    """``data`` as TOML, each failure one line naming ``path``."""
+    try:
+        text = data.decode("utf-8-sig")  # a byte-order mark some editors write is not TOML
+    except UnicodeDecodeError:
+        raise ConfigError(f"{what} {str(path)!r} is not UTF-8 text (a TOML file is)") from None
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as error:
+        raise ConfigError(f"{path}: not valid TOML ({error})") from None
+    except RecursionError:
+        raise ConfigError(f"{path}: its arrays or tables nest too deeply to be a config") from None
+    except ValueError as error:  # Python's limit on the digits of an integer (tomllib lets it through)
+        if "digits" not in str(error):
+            raise ConfigError(f"{path}: not valid TOML ({error})") from None
+        raise ConfigError(f"{path}: {_long_integer(text) or 'an integer'} has more digits than Python reads "
+                          f"({sys.get_int_max_str_digits()}): no key takes such a number") from None
+
+
+_DIGITS = re.compile(r"(?<![\w.])[+-]?\d[\d_]{%d,}" % max(sys.get_int_max_str_digits() - 1, 1))
+
+
+def _long_integer(text: str) -> str | None:
+    """``KEY = <N digits>`` for the first integer too long to read, found by reading the file with
+    each such number as a string; None where that does not find it."""
+    marks: list[str] = []
+
+    def mark(match) -> str:
+        marks.append(match.group(0))
+        return f'"<long {len(marks) - 1}>"'
+    try:
+        data = tomllib.loads(_DIGITS.sub(mark, text))
+    except ValueError:
+        return None
+
+    def find(node, key):
+        if isinstance(node, str) and node.startswith("<long "):
+            return key, marks[int(node[6:-1])]
+        items = node.items() if isinstance(node, dict) else enumerate(node) if isinstance(node, list) else ()
+        for k, v in items:
+            found = find(v, f"{key}.{k}" if key and isinstance(k, str) else f"{key}[{k}]" if key else str(k))
+            if found:
+                return found
+        return None
+    found = find(data, "")
+    return f"{found[0]} = {found[1][:12]}… ({len(found[1])} digits)" if found else None
+
+
 def load_config(path: str | Path | None = None, preset: str | None = None) -> Config:
     """A config from a TOML file, a preset, or a file that starts from a preset."""
     if path is None:
         return config_from_dict({}, "config", preset)
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_bytes().decode("utf-8-sig"))  # a byte-order mark some editors write is not TOML
-    except FileNotFoundError:
-        raise ConfigError(f"config file {str(path)!r} does not exist") from None
-    except IsADirectoryError:
-        raise ConfigError(f"config file {str(path)!r} is a directory") from None
-    except UnicodeDecodeError:
-        raise ConfigError(f"config file {str(path)!r} is not UTF-8 text (a TOML file is)") from None
-    except OSError as error:
-        raise ConfigError(f"config file {str(path)!r}: {error.strerror or error}") from None
-    except tomllib.TOMLDecodeError as error:
-        raise ConfigError(f"{path}: not valid TOML ({error})") from None
-    except RecursionError:
-        raise ConfigError(f"{path}: its arrays or tables nest too deeply to be a config") from None
+    data = parse_toml(read_config_bytes(path), path)
     if not data and preset is None:  # it would run the paper's 393,216 particles without a word
         raise ConfigError(f"{path} sets nothing: name a preset in it (preset = \"tiny\") or give --preset")
     return config_from_dict(data, str(path), preset)

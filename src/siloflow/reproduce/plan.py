@@ -11,7 +11,6 @@ as reference × r_m/r_b and reference × r_s/r_b, and the sweep holds all three.
 
 from __future__ import annotations
 
-import tomllib
 from pathlib import Path
 from typing import Literal
 
@@ -20,7 +19,7 @@ import tomli_w
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from ..experiments import Config, ConfigError, config_from_dict, merge_config
-from ..experiments.config import validation_message
+from ..experiments.config import parse_toml, read_config_bytes, validation_message
 
 
 class PlanError(ValueError):
@@ -208,14 +207,10 @@ def make_plan(preset: str | None = None, path: str | Path | None = None, **chang
     source = "plan"
     if path is not None:
         source = str(path)
-        try:
-            data = tomllib.loads(Path(path).read_bytes().decode("utf-8-sig"))
-        except FileNotFoundError:
-            raise PlanError(f"plan file {source!r} does not exist") from None
-        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as error:
-            raise PlanError(f"{source}: not valid TOML ({error})") from None
-        except RecursionError:
-            raise PlanError(f"{source}: its arrays or tables nest too deeply to be a plan") from None
+        try:  # a regular file of at most a MiB, read as the config is (a FIFO or /dev/zero is refused)
+            data = parse_toml(read_config_bytes(Path(path), "plan file"), Path(path), "plan file")
+        except ConfigError as error:
+            raise PlanError(str(error).replace("to be a config", "to be a plan")) from None
     named = data.get("preset")
     if preset is not None and named is not None and named != preset:
         raise PlanError(f"{source}: preset = {named!r} conflicts with --preset {preset}")
