@@ -32,7 +32,7 @@ from dataclasses import dataclass
 
 TRIAL_SECONDS = 0.05
 PASSES = 3
-MIN_TRIAL_STEPS = 20
+MIN_TRIAL_STEPS = 5  # large systems: at N = 100,000 a step takes ~25 ms, and 20-step trials were 17 % of a 1,000-step run
 WARM_UP_STEPS = 5
 EXPLOIT_SECONDS = 2.0
 MAX_EXPLOIT_SECONDS = 32.0
