@@ -459,3 +459,30 @@ def test_a_clogged_aperture_is_reported_and_left_out_while_the_others_finish(swe
     assert all(0.6 not in f.get("apertures", []) for f in t["findings"])
     page = (out / "report.html").read_text()
     assert f"{fields_name(0.6, plan.widths[0])}: clogged: no outflow" in page and "Left out of every fit" in page
+
+
+def test_a_real_sweep_collects_into_a_validation_folder_with_its_convergence_figures(sweep, tmp_path):
+    """The micro sweep (its beds settled by the packing criterion) through siloflow validate: every
+    findings row placed at R_c/R of its apertures, the figures drawn, the material recorded."""
+    from siloflow.cli import main
+    from siloflow.report import build_convergence, collected_sweeps, convergence_json
+
+    out = tmp_path / "validation"
+    assert main(["validate", str(sweep["out"]), "--out", str(out)]) == 0
+    table = json.loads((out / "convergence.json").read_text())
+    assert table == json.loads(convergence_json(build_convergence(collected_sweeps(out))))
+    (info,) = table["sweeps"]
+    assert info["particles"] == 300 and info["youngs_modulus"] == 1.2e7
+    assert info["R_c_over_R"] == pytest.approx([7.0 / 3.5, 7.0 / 4.0])
+    findings = json.loads((sweep["out"] / "tables.json").read_text())["findings"]
+    assert [row["number"] for row in table["rows"]] == [row["number"] for row in findings]
+    for row in table["rows"]:
+        assert row["points"], row["number"]
+        for point in row["points"]:
+            assert min(abs(point["R_c_over_R"] - x) for x in (2.0, 1.75)) < 1e-12, (row["number"], point)
+    for group in {row["number"][0] for row in findings}:
+        assert (out / "figures" / f"convergence_{group}.png").stat().st_size > 1000
+    material = json.loads((out / "out" / "material.json").read_text())
+    assert material["youngs_modulus"] == 1.2e7 and material["normal_stiffness"] > 0
+    summary = json.loads((out / "out" / "runs" / run_name(4.0, "remove") / "summary.json").read_text())
+    assert {phase["criterion"] for phase in summary["settling"].values()} <= {"packing", "energy"}
