@@ -56,11 +56,21 @@ def fit_slope(t, y) -> float:
     return float(np.polyfit(t, y, 1)[0]) if t.size >= 2 else math.nan
 
 
+def steady_rows(table: dict[str, np.ndarray], blocks: int = 5, surface: bool = True) -> tuple[int, int] | None:
+    """Rows [i0, i1) where W_f and (with ``surface``, if present) W_r are both steady
+    (:func:`steady_window`), holding at least 2 × ``blocks`` rows; None if there are none."""
+    names = ("W_f", "W_r") if surface else ("W_f",)
+    windows = [steady_window(table[name], blocks) for name in names if name in table]
+    i0 = max((win[0] for win in windows if win), default=0)
+    i1 = min((win[1] for win in windows if win), default=0)
+    return (i0, i1) if all(windows) and i1 - i0 >= 2 * blocks else None
+
+
 def summarize_flow(table: dict[str, np.ndarray], cylinder_radius: float, density: float,
                    blocks: int = 5, surface: bool = True) -> dict:
     """Steady-state summary of a discharge table (columns t, W_f, h_s, phi_bulk, ...).
 
-    The window is where both W_f and (if present) the per-row W_r are steady (:func:`steady_window`;
+    The window is where both W_f and (if present) the per-row W_r are steady (:func:`steady_rows`;
     the free surface starts to move later than the outlet flow). W_f: block average of the per-row outlet flow over the steady window (its mean is exactly
     Δmass_out / Δt). W_r = v_s π R_c² ρ_p φ_bulk per block, v_s = −(slope of the mean
     free-surface height h_s fitted in the block), φ_bulk the block mean; mean and uncertainty
@@ -72,13 +82,11 @@ def summarize_flow(table: dict[str, np.ndarray], cylinder_radius: float, density
     """
     t, w = table["t"], table["W_f"]
     out: dict = {"rows": int(t.size), "blocks": blocks}
-    names = ("W_f", "W_r") if surface else ("W_f",)
-    windows = [steady_window(table[name], blocks) for name in names if name in table]
-    i0 = max((win[0] for win in windows if win), default=0)
-    i1 = min((win[1] for win in windows if win), default=0)
-    out["steady"] = all(windows) and i1 - i0 >= 2 * blocks
-    if not out["steady"]:
+    rows = steady_rows(table, blocks, surface)
+    out["steady"] = rows is not None
+    if rows is None:
         return out
+    i0, i1 = rows
     size = (i1 - i0) // blocks
     out["window"] = [float(t[i0] - (t[1] - t[0])), float(t[i1 - 1])]  # row i covers (t_i − Δ, t_i]
     mean, err = block_average(w[i0:i1], blocks)

@@ -2,8 +2,10 @@
 
 A checkpoint is an uncompressed ``.npz`` (a zip of ``.npy`` arrays) holding the arrays of an
 :class:`~siloflow.engine.EngineState` (contact springs by particle id, so it does not depend on the
-neighbour list), a JSON record (engine scalars, protocol phase, counters, RNG state) and a SHA-256
-digest of all of it. It is written to a temporary name, flushed to disk and renamed, so a crash
+neighbour list), a JSON record (engine scalars and the run's record: its
+:class:`~siloflow.experiments.state.RunState`, config and tables) and a SHA-256 digest of all of
+it. A checkpoint of an older version is read through :func:`migrate`, the one place that knows
+the older records. It is written to a temporary name, flushed to disk and renamed, so a crash
 leaves either the old file set or the new one; a truncated or altered file fails the zip CRC or
 the digest and is refused. The newest ``keep`` checkpoints are kept; a state holding a value
 that is not finite is never written.
@@ -22,7 +24,7 @@ from ..engine import EngineState
 from ..io.durable import durable_file
 
 FORMAT = "siloflow.checkpoint"
-VERSION = 1
+VERSION = 2  # 2: the run's record is {"state": RunState, "config", "tables"}; 1: one flat dict
 PATTERN = "checkpoint-*.npz"
 
 
@@ -75,9 +77,35 @@ def read_checkpoint(path: str | Path) -> tuple[EngineState, dict]:
     if _digest(meta, contents) != digest:
         raise CheckpointError(f"checkpoint {path} is corrupt (its SHA-256 does not match)")
     record = json.loads(meta)
-    if record.get("format") != FORMAT or record.get("version") != VERSION:
-        raise CheckpointError(f"checkpoint {path} is not a version-{VERSION} siloflow checkpoint")
-    return EngineState(**contents, **record["engine"]), record["run"]
+    version = record.get("version")
+    if record.get("format") != FORMAT or version not in MIGRATIONS and version != VERSION:
+        raise CheckpointError(f"checkpoint {path} is not a version-1 to {VERSION} siloflow checkpoint")
+    return EngineState(**contents, **record["engine"]), migrate(record["run"], version)
+
+
+def _from_version_1(run: dict) -> dict:
+    """Version 1 kept the run's state, config and tables in one dict, the flow measurements'
+    running values (mass_out, last_outflow, surface) among the state's keys; records older still
+    lack some keys (config, tables, thread_steps, last_outflow, packing)."""
+    run = dict(run)
+    out = {key: run.pop(key) for key in ("config", "tables") if key in run}
+    operations = {"flow_rate": {"mass_out": run.pop("mass_out", 0.0), "last_outflow": run.pop("last_outflow", 0.0)},
+                  "free_surface": {"surface": run.pop("surface", [])}}
+    fields = ("phase", "row", "settle_rows", "flow_rows", "snapshots", "wall_time", "discharge_start_step",
+              "reinserted_mass", "reinserted_count", "settling", "clogged", "packing", "thread_steps", "rng")
+    out["state"] = {key: run[key] for key in fields if key in run} | {"operations": operations}
+    return out
+
+
+# version → the function that brings its run record to the next version
+MIGRATIONS = {1: _from_version_1}
+
+
+def migrate(run: dict, version: int) -> dict:
+    """The run record of a checkpoint of ``version`` as this version writes it."""
+    while version != VERSION:
+        run, version = MIGRATIONS[version](run), version + 1
+    return run
 
 
 def checkpoints(directory: str | Path) -> list[Path]:

@@ -1,0 +1,68 @@
+"""Checkpoints of version 1 (the flat record) resume with this version to the bytes that the version
+that wrote them would have written: settling, the opening, the discharge, a branched run.
+
+The checkpoints and the digests of the uninterrupted runs' outputs are in tests/data/checkpoint_v1
+(made by its make.py with siloflow at commit e33d8ef).
+"""
+
+import hashlib
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+
+from siloflow.experiments import SiloRun, read_checkpoint
+from siloflow.experiments.checkpoint import VERSION, migrate
+from siloflow.experiments.state import RunState
+
+DATA = Path(__file__).parent / "data" / "checkpoint_v1"
+EXPECTED = json.loads((DATA / "expected.json").read_text())
+CASES = [(run, name) for run, names in EXPECTED["cases"].items() for name in names]
+
+
+def digests(directory: Path, first_snapshot: int) -> dict:
+    """As make.py's digests, of the snapshots from index ``first_snapshot`` on."""
+    out = {name: hashlib.sha256((directory / name).read_bytes()).hexdigest() for name in ("settling.csv", "flow.csv")}
+    summary = json.loads((directory / "summary.json").read_text())
+    summary.pop("wall_time")
+    threads = summary.pop("threads")
+    summary["steps_by_threads"] = threads.get("steps_by_threads")
+    out["summary.json"] = hashlib.sha256(json.dumps(summary, sort_keys=True).encode()).hexdigest()
+    for path in sorted((directory / "snapshots").glob("*.h5")):
+        if int(path.stem) >= first_snapshot:
+            out[f"snapshots/{path.name}"] = hashlib.sha256(path.read_bytes()).hexdigest()
+    return out
+
+
+@pytest.mark.parametrize("run, checkpoint", CASES, ids=[f"{r}-{c[11:-4].lstrip('0') or '0'}" for r, c in CASES])
+def test_a_version_1_checkpoint_resumes_to_the_bytes_of_the_version_that_wrote_it(tmp_path, run, checkpoint):
+    directory = tmp_path / run
+    (directory / "checkpoints").mkdir(parents=True)
+    shutil.copy(DATA / run / "config.toml", directory / "config.toml")
+    shutil.copy(DATA / run / checkpoint, directory / "checkpoints" / checkpoint)
+    SiloRun.resume(directory, threads=1).run()
+    first = EXPECTED["snapshots_at"][f"{run}/{checkpoint}"]
+    expected = {k: v for k, v in EXPECTED["digests"][run].items()
+                if not k.startswith("snapshots/") or int(Path(k).stem) >= first}
+    assert digests(directory, first) == expected
+    assert "W_f_0" not in (directory / "flow.csv").read_text()  # the columns the run started with
+    newest = sorted((directory / "checkpoints").glob("checkpoint-*.npz"))[-1]
+    assert RunState.from_json(read_checkpoint(newest)[1]["state"]).phase == "done"
+
+
+def test_the_migration_gives_this_version_s_record():
+    _, record = read_checkpoint(DATA / "run" / EXPECTED["cases"]["run"][-1])
+    assert VERSION == 2 and sorted(record) == ["config", "state", "tables"]
+    state = RunState.from_json(record["state"])
+    assert state.phase == "discharge" and state.row > 0
+    assert set(state.operations) == {"flow_rate", "free_surface"}
+    old = {"phase": "discharge", "row": 3, "flow_rows": 3, "settle_rows": 9, "snapshots": 4, "mass_out": 0.5,
+           "surface": [[0.1, 0.2]], "settling": {}, "wall_time": 1.0, "discharge_start_step": 10,
+           "reinserted_mass": 0.0, "reinserted_count": 0, "clogged": None}  # before last_outflow and tables
+    new = migrate(old, 1)
+    assert sorted(new) == ["state"]
+    state = RunState.from_json(new["state"])
+    assert state.operations == {"flow_rate": {"mass_out": 0.5, "last_outflow": 0.0},
+                                "free_surface": {"surface": [[0.1, 0.2]]}}
+    assert state.thread_steps == {} and state.rng is None and state.flow_rows == 3
