@@ -165,10 +165,10 @@ class Config(_Section):
                                  f"particles.big_radius = {p.big_radius!r} m (r_b, the largest species): "
                                  "set big_radius to the largest radius")
         species = len(p.radii) if p.radii is not None else p.species_count
+        _check_memory(p.count, species)
         if p.count < species:  # a species with no particle: its fields and fractions are undefined
             raise ValueError(f"particles.count = {p.count} is fewer than the {species} species: give at least "
                              "one particle per species")
-        _check_memory(p.count, species)
         r_gas = self.gas_radius
         if gas_sites_per_layer(r_gas, s.cylinder_radius) == 0:
             raise ValueError(f"particles of radius {r_gas!r} m do not fit in silo.cylinder_radius = "
