@@ -137,6 +137,35 @@ CASES = [
     ("cg --force onto a link", lambda t, r: (t / "target.nc").write_text("x") and (t / "link.nc").symlink_to(
         t / "target.nc") or ["cg", run_copy(r, t), "--width", "1rb", "--out", str(t / "link.nc"), "--force"],
      "link.nc is a symbolic link"),
+    # refused, not accepted or waited on
+    ("fewer particles than species", bad_config("[particles]\ncount = 3\n"),
+     "particles.count = 3 is fewer than the 7 species"),
+    ("seed of 2**64", bad_config("seed = 18446744073709551616\n"), "seed = 18446744073709551616"),
+    ("radii over big_radius", bad_config("[particles]\nradii = [0.03, 0.02]\n"),
+     "particles.radii = [0.03, 0.02] holds 0.03 m, larger than particles.big_radius"),
+    ("a 5000-digit count", bad_config("[particles]\ncount = " + "9" * 5000 + "\n"),
+     "particles.count = 999999999999… (5000 digits) has more digits than Python reads"),
+    ("config /dev/zero", lambda t, r: ["config", "/dev/zero"], "config file '/dev/zero' is a device"),
+    ("config a FIFO", lambda t, r: os.mkfifo(t / "fifo.toml") or ["run", str(t / "fifo.toml"), "--out",
+                                                                 str(t / "out")], "fifo.toml' is a FIFO"),
+    ("--out ''", lambda t, r: ["run", "--preset", "tiny", "--out", ""], "--out '': an empty path"),
+    ("out among someone's files", lambda t, r: (t / "mine").mkdir() or (t / "mine" / "thesis.tex").write_text("x")
+     and ["run", "--preset", "tiny", "--out", str(t / "mine")], "mine holds files that are not a run's (thesis.tex)"),
+    ("--force among someone's files", lambda t, r: (t / "mine").mkdir() or (t / "mine" / "a.txt").write_text("x")
+     and ["run", "--preset", "tiny", "--out", str(t / "mine"), "--force"], "holds files that are not a run's"),
+    ("info: flow.csv a FIFO", lambda t, r: ["info", run_copy(r, t, lambda d: (d / "flow.csv").unlink() or os.mkfifo(
+        d / "flow.csv"))], "flow.csv is a FIFO"),
+    ("cg --blocks 1000000", lambda t, r: ["cg", run_copy(r, t), "--width", "1rb", "--blocks", "1000000"],
+     "--blocks 1000000: more blocks than the"),
+    ("cg --pairs on a run", lambda t, r: (t / "pairs.txt").write_text("x") and
+     ["cg", run_copy(r, t), "--width", "1rb", "--pairs", str(t / "pairs.txt")],
+     "pairs.txt goes with a LIGGGHTS particle dump"),
+    ("cg --cylinder-radius -1", lambda t, r: ["cg", str(LIGGGHTS_BED), "--width", "0.004", "--cylinder-radius", "-1",
+                                              "--out", str(t / "f.nc")], "--cylinder-radius -1.0: the silo radius"),
+    ("validate --out a file", lambda t, r: (t / "f.txt").write_text("x") and
+     ["validate", run_copy(r, t), "--out", str(t / "f.txt")], "f.txt is not a directory"),
+    ("reproduce --out a file", lambda t, r: (t / "f.txt").write_text("x") and
+     ["reproduce", "--out", str(t / "f.txt")], "f.txt is not a directory"),
 ]
 
 
@@ -276,27 +305,39 @@ def test_a_run_directory_removed_mid_run_is_named(after, tmp_path, capsys, monke
 
 
 def test_too_little_memory_to_start_is_one_line(tmp_path):
-    """Under a tight address-space limit (ulimit -v) the imports fail: one line, exit 1, no
-    traceback. Limits from loose to tight; the first that fails at import (after the package's
-    own start, which no command line can catch) must give the line."""
+    """Under a tight address-space limit (ulimit -v) the imports fail, the package's own first one
+    (Numba) included: one line, exit 2, no traceback, at every limit from loose to tight."""
     import resource
 
     def limited(mib):
         return lambda: resource.setrlimit(resource.RLIMIT_AS, (mib * 2**20, resource.RLIM_INFINITY))
 
-    command = [sys.executable, "-c", "import sys; from siloflow.cli import main; sys.exit(main())", "info",
-               str(tmp_path / "nonexistent")]
-    for mib in range(480, 300, -20):
+    command = [sys.executable, "-m", "siloflow.cli", "info", str(tmp_path / "nonexistent")]
+    failed = 0
+    for mib in range(480, 150, -30):
         done = subprocess.run(command, capture_output=True, text=True, timeout=120, preexec_fn=limited(mib))
         err = done.stderr.strip().splitlines()
-        if done.returncode == 2 and len(err) == 1 and "nonexistent" in err[0]:
-            continue  # enough memory: the usual answer
-        if "Traceback" in done.stderr and 'siloflow/__init__.py' in done.stderr and "cli.py" not in done.stderr:
-            break  # failed inside the package's own first import: before the command line runs
-        assert done.returncode == 1 and len(err) == 1, (mib, done.stderr[-2000:])
-        assert err[0].startswith("siloflow: error: not enough memory to start (address space limited to "), err
-        return
-    pytest.skip("no address-space limit here makes the command line's imports fail after the package's start")
+        assert done.returncode == 2 and len(err) == 1, (mib, done.stderr[-2000:])
+        if "nonexistent" not in err[0]:  # not the usual answer: the start failed
+            assert err[0].startswith("siloflow: error: not enough memory to start (address space limited to "), err
+            failed += 1
+    assert failed, "no limit made the start fail"
+
+
+def test_coarse_graining_in_too_little_memory_is_one_line(finished, tmp_path):
+    """cg under a limit that lets it load but not compile and start its threads (where LLVM and
+    libgomp fail in native code): refused in one line before that, exit 2, no file written."""
+    import resource
+
+    copy = run_copy(finished, tmp_path)
+    for mib in (420, 440, 460):
+        done = subprocess.run([sys.executable, "-m", "siloflow.cli", "cg", copy, "--width", "1rb", "--plain"],
+                              capture_output=True, text=True, timeout=300, preexec_fn=lambda: resource.setrlimit(
+                                  resource.RLIMIT_AS, (mib * 2**20, resource.RLIM_INFINITY)))
+        err = done.stderr.strip().splitlines()
+        assert done.returncode == 2 and len(err) == 1 and "siloflow: error: " in err[0], (mib, done.stderr[-2000:])
+        assert "memory" in err[0], err
+        assert not (Path(copy) / "fields.nc").exists()
 
 
 @pytest.mark.parametrize("existing", [False, True], ids=["new directory", "existing empty directory"])

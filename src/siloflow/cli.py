@@ -34,16 +34,39 @@ def _start_failure(error: BaseException) -> str | None:
 
 
 def _importing(error: BaseException) -> bool:
-    """Whether ``error`` was raised while a module was being imported."""
+    """Whether ``error`` was raised while a module was being imported (importlib's frames may be
+    trimmed from the traceback; a module's body is not)."""
     tb = error.__traceback__
     while tb is not None:
-        if tb.tb_frame.f_code.co_filename.startswith("<frozen importlib"):
+        code = tb.tb_frame.f_code
+        if code.co_filename.startswith("<frozen importlib") or code.co_name == "<module>":
             return True
         tb = tb.tb_next
     return False
 
 
+def _refuse_tight_address_space(command: str, need: int) -> None:
+    """Under ``ulimit -v``, refuse before compiling kernels and starting threads when less than
+    ``need`` bytes of address space are left: there the failures come from native code (LLVM's
+    std::bad_alloc, libgomp's thread creation, a segfault), which no handler can turn into a line."""
+    limit = resource.getrlimit(resource.RLIMIT_AS)[0]
+    if limit == resource.RLIM_INFINITY:
+        return
+    try:
+        used = int(re.search(r"VmSize:\s+(\d+) kB", Path("/proc/self/status").read_text()).group(1)) * 1024
+    except (OSError, AttributeError, ValueError):
+        return
+    if limit - used < need:
+        raise RunError(f"not enough memory for `siloflow {command}`: address space limited to {limit / 2**20:.0f} MiB "
+                       f"(ulimit -v), {used / 2**20:.0f} MiB of it taken by loading; it needs about "
+                       f"{need / 2**20:.0f} MiB more")
+
+
+_INTERRUPTED = "interrupted"
 try:  # what the commands need; under a tight memory limit, main() says so in one line
+    from . import _START_ERROR
+    if _START_ERROR is not None:  # the package's own start failed: named here, not as a traceback
+        raise _START_ERROR
     from rich.console import Console
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
@@ -51,12 +74,14 @@ try:  # what the commands need; under a tight memory limit, main() says so in on
     from .experiments import (PRESETS, CheckpointError, ConfigError, RunError, RunFinished, SiloRun, checkpoints,
                               load_config, run_directory_info, thread_shares)
     from .io import RunDirectory, SnapshotSeries, is_liggghts_dump, refuse_unless_regular, snapshot_to_vtu
-    from .io.rundir import os_error_line
+    from .io.rundir import LOCK, RUN_FILES, os_error_line
     from .io.snapshots import Unreadable
 except (MemoryError, ImportError, OSError) as _error:
     _START_FAILURE = _start_failure(_error)
     if _START_FAILURE is None:
         raise
+except KeyboardInterrupt:  # Ctrl-C while loading: the same line as at any later moment
+    _START_FAILURE = _INTERRUPTED
 else:
     _START_FAILURE = None
 
@@ -156,12 +181,51 @@ def _cmd_run(args) -> int:
         if args.config is None and args.preset is None:
             raise RunError("give a CONFIG file or --preset NAME (one of " + ", ".join(PRESETS) + ")")
         config = load_config(args.config, args.preset)
+        _refuse_foreign_files(args.out)
         run = SiloRun.create(config, args.out, force=args.force, threads=args.threads, reporter=reporter,
                              device=args.device)
     summary = run.run()
     print(f"results in {run.directory}: flow.csv, summary.json, snapshots/ "
           f"({summary['steps']} steps, {summary['wall_time']:.1f} s of stepping)")
     return 0
+
+
+def _refuse_foreign_files(out: Path) -> None:
+    """A new run goes into a new or empty directory, or over a run (--force, which leaves the
+    run's cg and VTU outputs): never among someone's files, which a failed run's clean-up or a
+    later --force would meet."""
+    try:
+        names = sorted(os.listdir(out))
+    except OSError:
+        return  # absent, or not a directory: SiloRun.create names it
+    if any(name in RUN_FILES for name in names):
+        return  # a run: SiloRun.create refuses it without --force
+    foreign = [name for name in names if name not in RUN_FILES and name != LOCK and not name.startswith("previous-")
+               and not (name.startswith(".") and name.endswith(".tmp"))]
+    if foreign:
+        more = f" and {len(foreign) - 1} more" if len(foreign) > 1 else ""
+        raise RunError(f"--out {out} holds files that are not a run's ({foreign[0]}{more}): a new run goes into a "
+                       "new or empty directory, or over a run with --force")
+
+
+def _refuse_special_files(directory: Path) -> None:
+    """Reading a FIFO or a device in a run directory would wait or never end: refuse it by name."""
+    import stat
+
+    for folder in (directory, directory / "snapshots", directory / "checkpoints"):
+        try:
+            names = sorted(os.listdir(folder))
+        except OSError:
+            continue
+        for name in names:
+            try:
+                mode = os.stat(folder / name).st_mode
+            except OSError:
+                continue  # a dangling link or a loop: the reader names it
+            if not (stat.S_ISREG(mode) or stat.S_ISDIR(mode)):
+                kind = "a FIFO" if stat.S_ISFIFO(mode) else "a device" if stat.S_ISCHR(mode) or stat.S_ISBLK(mode) \
+                    else "not a regular file"
+                raise RunError(f"{folder / name} is {kind}, not a file of a run: nothing was read")
 
 
 def _machine_info(as_json: bool) -> int:
@@ -195,6 +259,7 @@ def _thread_line(threads: dict) -> str:
 def _cmd_info(args) -> int:
     if args.directory is None:
         return _machine_info(args.json)
+    _refuse_special_files(args.directory)
     info = run_directory_info(args.directory)
     config = info["config"]
     status = info.get("status", {})
@@ -305,9 +370,18 @@ def _refuse_input_file(out: Path, inputs: list[Path], suffix: str) -> None:
 def _cmd_cg(args) -> int:
     from .cg import coarse_grain_source, make_kernel, open_liggghts, open_run, parse_grid, suggested_spacing, write_fields
 
+    _refuse_tight_address_space("cg", 64 << 20)
+
     if args.timestep is not None and not (math.isfinite(args.timestep) and args.timestep > 0):
         raise RunError(f"--timestep {args.timestep}: the time step must be a positive number of seconds")
-    if args.pairs or args.walls or is_liggghts_dump(args.source):
+    if args.cylinder_radius is not None and not (math.isfinite(args.cylinder_radius) and args.cylinder_radius > 0):
+        raise RunError(f"--cylinder-radius {args.cylinder_radius}: the silo radius must be a positive length (m)")
+    dump = not Path(args.source).is_dir() and is_liggghts_dump(args.source)
+    for option, value in (("--pairs", args.pairs), ("--walls", args.walls), ("--timestep", args.timestep),
+                          ("--cylinder-radius", args.cylinder_radius)):
+        if value is not None and not dump:  # a run's snapshots hold their contacts, times and silo
+            raise RunError(f"{option} {value} goes with a LIGGGHTS particle dump; {args.source} is not one")
+    if dump:
         source = open_liggghts(args.source, args.pairs, args.walls, args.timestep, args.t_min, args.t_max,
                                args.cylinder_radius)
     else:
@@ -335,6 +409,9 @@ def _cmd_cg(args) -> int:
         raise RunError(f"--out {out}: {out.parent} is not a directory")
     console = Console()
     n = len(source.times)
+    if args.blocks is not None and args.blocks > n:  # one block per snapshot at most: more would be fewer
+        raise RunError(f"--blocks {args.blocks}: more blocks than the {n} snapshot(s) to coarse-grain (at most "
+                       "one block per snapshot)")
     print(f"coarse-graining {n} snapshot(s) of {source.path}: {source.description}; {kernel.describe()}, "
           f"grid {args.grid}" + ("" if ":" in args.grid else f" with spacing {spacing:.4g} m"))
     if console.is_terminal and not args.plain:
@@ -346,7 +423,8 @@ def _cmd_cg(args) -> int:
         bar = contextlib.nullcontext()
         progress = lambda k, total: print(f"snapshot {k}/{total}", flush=True)  # noqa: E731
     with bar:
-        dataset = coarse_grain_source(source, kernel, args.grid, spacing, args.blocks, args.species_resolved, progress,
+        dataset = coarse_grain_source(source, kernel, args.grid, spacing, args.blocks or 5, args.species_resolved,
+                                      progress,
                                       kinetic=args.kinetic)
     write_fields(dataset, out, force=args.force)
     print(f"wrote {out} ({dataset.attrs['grid']}, {dataset.attrs['kernel']}, {args.kinetic} kinetic stresses, "
@@ -383,6 +461,7 @@ def _lengths_in_rb(value: str) -> list[float]:
 def _cmd_reproduce(args) -> int:
     from .reproduce import make_plan, reproduce
 
+    _refuse_unless_folder(args.out, "--out")
     plan = make_plan(args.preset, args.plan, apertures=args.apertures, widths=args.widths)
     if args.report_only:
         from .report import build_report
@@ -402,6 +481,11 @@ def _cmd_reproduce(args) -> int:
     return 0
 
 
+def _refuse_unless_folder(path: Path, option: str) -> None:
+    if path.exists() and not path.is_dir():
+        raise RunError(f"{option} {path} is not a directory (the command writes a folder there)")
+
+
 def _cmd_validate(args) -> int:
     from .report import rebuild, validate
 
@@ -417,6 +501,7 @@ def _cmd_validate(args) -> int:
         if not args.sweeps:
             raise RunError("give one or more sweep directories (SWEEP_DIR ...) or --rebuild DIR")
         out = args.out if args.out is not None else Path("docs/validation")
+        _refuse_unless_folder(out, "--out")
         command = ["siloflow", "validate", *map(str, args.sweeps), "--out", str(out)] + (["--force"] if args.force
                                                                                          else [])
         table = validate(args.sweeps, out, force=args.force, command=command)
@@ -532,6 +617,16 @@ def _finite(option: str):
 _threads = _count("--threads")
 
 
+def _path(option: str, kind=Path):
+    """An argparse type: a path that is not empty ('' is the working directory to some calls and
+    no file to others: refused, naming ``option``)."""
+    def parse(value: str):
+        if not value:
+            raise argparse.ArgumentTypeError(f"{option} '': an empty path names no file or directory")
+        return kind(value)
+    return parse
+
+
 def _thread_counts(value: str) -> list[int]:
     """``1,2`` → [1, 2] (each a whole number ≥ 1)."""
     return [_threads(item.strip()) for item in value.split(",")]
@@ -567,10 +662,10 @@ def parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True)
 
     run = sub.add_parser("run", help="run the protocol: gas, settle, size reduction, settle, discharge")
-    run.add_argument("config", nargs="?", help="TOML file (may start from a preset)")
+    run.add_argument("config", nargs="?", type=_path("CONFIG", str), help="TOML file (may start from a preset)")
     run.add_argument("--preset", choices=sorted(PRESETS), help="start from a preset")
-    run.add_argument("--out", type=Path, help="run directory")
-    run.add_argument("--resume", nargs="?", const=True, metavar="DIR", help="continue the run in DIR (or --out)")
+    run.add_argument("--out", type=_path("--out"), help="run directory")
+    run.add_argument("--resume", nargs="?", const=True, metavar="DIR", type=_path("--resume", str), help="continue the run in DIR (or --out)")
     run.add_argument("--threads", type=_threads,
                      help="CPU threads (default: chosen while running, by timing the steps on 1 to all cores)")
     run.add_argument("--device", choices=DEVICES, help="cpu, gpu or auto (default: numerics.device of the config, "
@@ -583,26 +678,26 @@ def parser() -> argparse.ArgumentParser:
 
     info = sub.add_parser("info", help="what a run directory holds: phase, summary, snapshots, threads; "
                                        "without a directory: this machine's threading and devices")
-    info.add_argument("directory", type=Path, nargs="?")
+    info.add_argument("directory", type=_path("DIRECTORY"), nargs="?")
     info.add_argument("--json", action="store_true", help="also print everything as JSON")
     info.set_defaults(func=_cmd_info)
 
     config = sub.add_parser("config", help="print the full configuration of a file or preset as TOML")
-    config.add_argument("config", nargs="?")
+    config.add_argument("config", nargs="?", type=_path("CONFIG", str))
     config.add_argument("--preset", choices=sorted(PRESETS))
     config.set_defaults(func=_cmd_config)
 
     export = sub.add_parser("export-vtu", help="write a snapshot as VTU for ParaView")
-    export.add_argument("source", help="run directory, its snapshots/ or a snapshot .h5 file")
+    export.add_argument("source", type=_path("SOURCE", str), help="run directory, its snapshots/ or a snapshot .h5 file")
     export.add_argument("--index", type=int, help="snapshot index (default: the last)")
     export.add_argument("--time", type=_finite("--time"), help="the snapshot nearest this time (s)")
-    export.add_argument("--out", help="output .vtu (default: next to the snapshot file)")
+    export.add_argument("--out", type=_path("--out", str), help="output .vtu (default: next to the snapshot file)")
     export.add_argument("--contacts", action="store_true", help="also write the contact network (lines)")
     export.add_argument("--force", action="store_true", help="overwrite an existing output file")
     export.set_defaults(func=_cmd_export)
 
     cg = sub.add_parser("cg", help="coarse-grain snapshots into continuum fields (fields.nc)")
-    cg.add_argument("source", help="run directory, its snapshots/, a snapshot .h5 file, or a LIGGGHTS particle dump")
+    cg.add_argument("source", type=_path("SOURCE", str), help="run directory, its snapshots/, a snapshot .h5 file, or a LIGGGHTS particle dump")
     cg.add_argument("--width", required=True, help="kernel width w in the kernel's convention: metres (0.004) or "
                                                     "multiples of r_b (0.5rb, 2rb)")
     cg.add_argument("--cutoff", type=float, help="Gaussian cutoff in widths (default 4)")
@@ -618,14 +713,15 @@ def parser() -> argparse.ArgumentParser:
     cg.add_argument("--t-min", type=_finite("--t-min"), help="first time after the opening (s); default: the steady window")
     cg.add_argument("--t-max", type=_finite("--t-max"), help="last time after the opening (s)")
     cg.add_argument("--phase", default="discharge", help="snapshots of this phase (default discharge)")
-    cg.add_argument("--blocks", type=_count("--blocks"), default=5, help="blocks for the uncertainties (default 5)")
+    cg.add_argument("--blocks", type=_count("--blocks"), help="blocks for the uncertainties (default 5, at most one "
+                                                               "per snapshot)")
     cg.add_argument("--species-resolved", action=argparse.BooleanOptionalAction, default=True,
                     help="per-species fields: partial densities, velocities, kinetic stresses (default on)")
-    cg.add_argument("--pairs", help="LIGGGHTS: dump local of compute pair/gran/local")
-    cg.add_argument("--walls", help="LIGGGHTS: dump local of compute wall/gran/local")
+    cg.add_argument("--pairs", type=_path("--pairs", str), help="LIGGGHTS: dump local of compute pair/gran/local")
+    cg.add_argument("--walls", type=_path("--walls", str), help="LIGGGHTS: dump local of compute wall/gran/local")
     cg.add_argument("--timestep", type=float, help="LIGGGHTS: the time step (s), so that times are in seconds")
     cg.add_argument("--cylinder-radius", type=float, help="LIGGGHTS: the silo radius for the grid (m)")
-    cg.add_argument("--out", help="output NetCDF file (default RUN_DIR/fields.nc)")
+    cg.add_argument("--out", type=_path("--out", str), help="output NetCDF file (default RUN_DIR/fields.nc)")
     cg.add_argument("--force", action="store_true", help="overwrite an existing output file")
     cg.add_argument("--plain", action="store_true", help="plain lines instead of a progress bar")
     cg.set_defaults(func=_cmd_cg)
@@ -634,8 +730,8 @@ def parser() -> argparse.ArgumentParser:
                                            "with report.html")
     from .reproduce import PLANS
     rep.add_argument("--preset", help=f"the scale: {', '.join(PLANS)} (default tiny; docs/reproduce.md)")
-    rep.add_argument("--plan", help="TOML file of plan keys (may name its preset; see docs/reproduce.md)")
-    rep.add_argument("--out", type=Path, required=True, help="sweep directory (an interrupted sweep continues)")
+    rep.add_argument("--plan", type=_path("--plan", str), help="TOML file of plan keys (may name its preset; see docs/reproduce.md)")
+    rep.add_argument("--out", type=_path("--out"), required=True, help="sweep directory (an interrupted sweep continues)")
     rep.add_argument("--apertures", type=_lengths_in_rb, help="orifice radii in r_b, e.g. 3.5,4,4.5")
     rep.add_argument("--widths", type=_lengths_in_rb, help="coarse-graining widths in r_b, e.g. 0.5,1,2")
     rep.add_argument("--scheduler", help="address of a running Dask scheduler (default: a LocalCluster)")
@@ -645,11 +741,11 @@ def parser() -> argparse.ArgumentParser:
 
     val = sub.add_parser("validate", help="collect finished sweeps into a small results folder and compare "
                                           "their findings against the silo's size R_c/R")
-    val.add_argument("sweeps", nargs="*", type=Path, metavar="SWEEP_DIR", help="sweep directories of siloflow "
+    val.add_argument("sweeps", nargs="*", type=_path("SWEEP_DIR"), metavar="SWEEP_DIR", help="sweep directories of siloflow "
                                                                                "reproduce")
-    val.add_argument("--out", type=Path, help="the results folder (default docs/validation); sweeps collected "
+    val.add_argument("--out", type=_path("--out"), help="the results folder (default docs/validation); sweeps collected "
                                               "there before stay and are compared too")
-    val.add_argument("--rebuild", metavar="DIR", help="only rebuild the convergence table, page and figures of "
+    val.add_argument("--rebuild", metavar="DIR", type=_path("--rebuild", str), help="only rebuild the convergence table, page and figures of "
                                                       "the results folder DIR from what it holds")
     val.add_argument("--force", action="store_true", help="replace a sweep collected before under the same name")
     val.set_defaults(func=_cmd_validate)
@@ -665,8 +761,8 @@ def parser() -> argparse.ArgumentParser:
     bench.add_argument("--peer", choices=["liggghts"], help="also run the same problem in this code")
     bench.add_argument("--ranks", type=_count("--ranks"), default=2, help="MPI ranks of the peer (default 2)")
     bench.add_argument("--repeats", type=int, default=1, help="alternate the codes this many times (median)")
-    bench.add_argument("--cache", type=Path, help="where settled beds are kept (default ~/.cache/siloflow)")
-    bench.add_argument("--keep", type=Path, help="write the peer's input, meshes and logs here")
+    bench.add_argument("--cache", type=_path("--cache"), help="where settled beds are kept (default ~/.cache/siloflow)")
+    bench.add_argument("--keep", type=_path("--keep"), help="write the peer's input, meshes and logs here")
     bench.add_argument("--json", action="store_true", help="JSON lines instead of a table")
     bench.set_defaults(func=_cmd_bench)
     return p
@@ -679,18 +775,22 @@ def _warning_line(message, category, filename, lineno, line=None) -> str:
 def main(argv=None) -> int:
     try:
         return _main(argv)
-    except (MemoryError, ImportError) as error:  # loading a dependency (parser() and commands import lazily)
-        line = _start_failure(error) if isinstance(error, ImportError) or _importing(error) else None
+    except (MemoryError, ImportError, OSError) as error:  # loading a dependency (parser() and commands import lazily)
+        line = _start_failure(error) if not isinstance(error, MemoryError) or _importing(error) else None
         if line is None:
             raise
-        print(f"siloflow: error: {line}", file=sys.stderr)
-        return 1
+        return _out_of_memory(line)
+    except KeyboardInterrupt:  # before the command began (its own Ctrl-C is answered in _main)
+        print("siloflow: interrupted", file=sys.stderr)
+        return 130
 
 
 def _main(argv) -> int:
+    if _START_FAILURE == _INTERRUPTED:
+        print("siloflow: interrupted", file=sys.stderr)
+        return 130
     if _START_FAILURE is not None:
-        print(f"siloflow: error: {_START_FAILURE}", file=sys.stderr)
-        return 1
+        return _out_of_memory(_START_FAILURE)
     warnings.formatwarning = _warning_line  # one line, not the source line that raised it
     try:
         args = parser().parse_args(_join_signed(sys.argv[1:] if argv is None else list(argv)))
@@ -710,11 +810,22 @@ def _main(argv) -> int:
     except MemoryError as error:
         if _importing(error):
             raise  # main() names it as a start that failed
-        print(f"siloflow: error: out of memory running `siloflow {args.command}`", file=sys.stderr)
-        return 2
+        return _out_of_memory(f"out of memory running `siloflow {args.command}`")
     except KeyboardInterrupt:
         print(f"siloflow: interrupted{_continue_advice(args)}", file=sys.stderr)
         return 130
+
+
+def _out_of_memory(line: str) -> int:
+    """The line, exit 2; as the command line, without the interpreter's clean-up, which out of
+    memory prints a screen of "Exception ignored" or segfaults (the run's files are undone already)."""
+    print(f"siloflow: error: {line}", file=sys.stderr, flush=True)
+    from . import _command_line
+
+    if _command_line():
+        sys.stdout.flush()
+        os._exit(2)
+    return 2
 
 
 def _continue_advice(args) -> str:
