@@ -339,7 +339,8 @@ def cases() -> list[Case]:
     # --- odd files -------------------------------------------------------------------------------
     add(Case("config: zero bytes", raw_cfg(b""), names="c.toml"))
     add(Case("config: only a BOM", raw_cfg(b"\xef\xbb\xbf"), names="c.toml"))
-    add(Case("config: BOM then preset", raw_cfg(b'\xef\xbb\xbfpreset = "tiny"\n'), expect="either", names="c.toml"))
+    # `config`, not `run`: a run of the tiny preset outlasts TIMEOUT on a busy machine
+    add(Case("config: BOM then preset", raw_cfg(b'\xef\xbb\xbfpreset = "tiny"\n', command="config"), expect="ok"))
     add(Case("config: UTF-16", raw_cfg('preset = "tiny"\n'.encode("utf-16")), names="c.toml"))
     add(Case("config: random bytes", raw_cfg(bytes(range(256)) * 4), names="c.toml"))
     add(Case("config: a gzip file", raw_cfg(b"\x1f\x8b\x08\x00" + b"\x00" * 60), names="c.toml"))
@@ -508,10 +509,11 @@ def cases() -> list[Case]:
     add(Case("bench: --threads 0", argv("bench", "--sizes", "1000", "--threads", "0"), names="--threads"))
     add(Case("bench: --cache is a file", argv("bench", "--sizes", "1000", "--steps", "10", "--threads", "1",
                                              "--cache", "{c}"), names="c.toml"))
+    # it goes on without the peer, settling a bed for longer than TIMEOUT: stopped once the table starts
     add(Case("bench: --peer liggghts without LIGGGHTS", argv("bench", "--sizes", "1000", "--steps", "10",
                                                               "--threads", "1", "--peer", "liggghts",
                                                               "--cache", "{t}/cache"),
-             expect="either", names="liggghts"))
+             expect="either", names="liggghts", signal=signal.SIGINT, when=output_has("PSPS")))
     add(Case("reproduce: --apertures abc", argv("reproduce", "--out", "{t}/sw", "--apertures", "abc"), names="abc"))
     add(Case("reproduce: --apertures -1", argv("reproduce", "--out", "{t}/sw", "--apertures", "-1"),
              names="aperture"))
@@ -535,8 +537,9 @@ def cases() -> list[Case]:
                  when=output_has("[settle_monodisperse]"), after=resume, may_change=("out",)))
         add(Case(f"{label} after the first checkpoint, then --resume", slow, expect="either", signal=sig,
                  when=has_checkpoint, after=resume, may_change=("out",)))
+    # the discharge's first event line: its progress lines come at most every 10 s, after it ended
     add(Case("SIGINT during discharge, then --resume", slow, expect="either", signal=signal.SIGINT,
-             when=output_has("[discharge]"), after=resume, may_change=("out",)))
+             when=output_has("orifice opened"), after=resume, may_change=("out",)))
     add(Case("SIGTERM at the second settling, then --resume", slow, expect="either", signal=signal.SIGTERM,
              when=output_has("size reduction:"), after=resume, may_change=("out",)))
     add(Case("SIGTERM during --resume itself", with_setup(lambda t, r: None, argv("run", "--resume", "{r}",
