@@ -542,9 +542,11 @@ def cases() -> list[Case]:
              when=output_has("orifice opened"), after=resume, may_change=("out",)))
     add(Case("SIGTERM at the second settling, then --resume", slow, expect="either", signal=signal.SIGTERM,
              when=output_has("size reduction:"), after=resume, may_change=("out",)))
-    add(Case("SIGTERM during --resume itself", with_setup(lambda t, r: None, argv("run", "--resume", "{r}",
-                                                                                  "--restart", "--threads", "1")),
-             needs_run=True, expect="either", signal=signal.SIGTERM, when=seconds(3.0),
+    # a finished run has nothing to resume: without its summary and checkpoints --restart runs it again
+    add(Case("SIGTERM during --resume itself", with_setup(
+        lambda t, r: [damage("summary.json", how="remove")(t, r), damage("checkpoints", how="remove")(t, r)],
+        argv("run", "--resume", "{r}", "--restart", "--threads", "1", "--plain")),
+             needs_run=True, expect="either", signal=signal.SIGTERM, when=output_has("granular gas"),
              after=lambda t: ["info", str(t / "run")], may_change=("run",)))
     add(Case("SIGINT during cg", argv("cg", "{r}", "--width", "1rb", "--out", "{t}/f.nc", "--plain"),
              needs_run=True, expect="either", signal=signal.SIGINT, when=output_has("snapshot 1/"),
