@@ -324,6 +324,34 @@ def test_too_little_memory_to_start_is_one_line(tmp_path):
     assert failed, "no limit made the start fail"
 
 
+STOP_AT_NUMBA = """
+import sys
+sys.argv = ["siloflow", "info", "nonexistent"]  # the command line, as the console script starts it
+
+
+class Stop:  # the package's first heavy import (Numba) fails
+    def find_spec(self, name, path=None, target=None):
+        if name == "numba":
+            raise {error}
+
+
+sys.meta_path.insert(0, Stop())
+from siloflow.cli import main
+sys.exit(main())
+"""
+
+
+@pytest.mark.parametrize("error, code, line", [
+    ("KeyboardInterrupt", 130, "siloflow: interrupted"),
+    ("MemoryError", 2, "siloflow: error: not enough memory to start (MemoryError: no details)"),
+], ids=["Ctrl-C", "out of memory"])
+def test_a_start_stopped_inside_the_package_import_is_one_line(error, code, line, tmp_path):
+    """Ctrl-C or a MemoryError while ``import siloflow`` loads Numba: the line, not a traceback."""
+    done = subprocess.run([sys.executable, "-c", STOP_AT_NUMBA.format(error=error)], capture_output=True,
+                          text=True, timeout=120, cwd=tmp_path)
+    assert (done.returncode, done.stderr.strip()) == (code, line), done.stderr[-2000:]
+
+
 def test_coarse_graining_in_too_little_memory_is_one_line(finished, tmp_path):
     """cg under a limit that lets it load but not compile and start its threads (where LLVM and
     libgomp fail in native code): refused in one line before that, exit 2, no file written."""
