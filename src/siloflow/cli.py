@@ -823,7 +823,8 @@ def _out_of_memory(line: str) -> int:
     from . import _command_line
 
     if _command_line():
-        sys.stdout.flush()
+        with contextlib.suppress(Exception):
+            sys.stdout.flush()
         os._exit(2)
     return 2
 
