@@ -5,7 +5,7 @@ The checkpoints and the digests of the uninterrupted runs' outputs are in tests/
 (made by its make.py with siloflow at commit e33d8ef).
 """
 
-import hashlib
+import importlib.util
 import json
 import shutil
 from pathlib import Path
@@ -19,20 +19,9 @@ from siloflow.experiments.state import RunState
 DATA = Path(__file__).parent / "data" / "checkpoint_v1"
 EXPECTED = json.loads((DATA / "expected.json").read_text())
 CASES = [(run, name) for run, names in EXPECTED["cases"].items() for name in names]
-
-
-def digests(directory: Path, first_snapshot: int) -> dict:
-    """As make.py's digests, of the snapshots from index ``first_snapshot`` on."""
-    out = {name: hashlib.sha256((directory / name).read_bytes()).hexdigest() for name in ("settling.csv", "flow.csv")}
-    summary = json.loads((directory / "summary.json").read_text())
-    summary.pop("wall_time")
-    threads = summary.pop("threads")
-    summary["steps_by_threads"] = threads.get("steps_by_threads")
-    out["summary.json"] = hashlib.sha256(json.dumps(summary, sort_keys=True).encode()).hexdigest()
-    for path in sorted((directory / "snapshots").glob("*.h5")):
-        if int(path.stem) >= first_snapshot:
-            out[f"snapshots/{path.name}"] = hashlib.sha256(path.read_bytes()).hexdigest()
-    return out
+_spec = importlib.util.spec_from_file_location("make_v1", DATA / "make.py")
+make_v1 = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(make_v1)
 
 
 @pytest.mark.parametrize("run, checkpoint", CASES, ids=[f"{r}-{c[11:-4].lstrip('0') or '0'}" for r, c in CASES])
@@ -45,7 +34,7 @@ def test_a_version_1_checkpoint_resumes_to_the_bytes_of_the_version_that_wrote_i
     first = EXPECTED["snapshots_at"][f"{run}/{checkpoint}"]
     expected = {k: v for k, v in EXPECTED["digests"][run].items()
                 if not k.startswith("snapshots/") or int(Path(k).stem) >= first}
-    assert digests(directory, first) == expected
+    assert make_v1.digests(directory, first) == expected
     assert "W_f_0" not in (directory / "flow.csv").read_text()  # the columns the run started with
     newest = sorted((directory / "checkpoints").glob("checkpoint-*.npz"))[-1]
     assert RunState.from_json(read_checkpoint(newest)[1]["state"]).phase == "done"

@@ -22,10 +22,10 @@ import numpy as np
 
 from ..engine import EngineState
 from ..io.durable import durable_file
+from ..io.rundir import CHECKPOINT_PATTERN as PATTERN
 
 FORMAT = "siloflow.checkpoint"
 VERSION = 2  # 2: the run's record is {"state": RunState, "config", "tables"}; 1: one flat dict
-PATTERN = "checkpoint-*.npz"
 
 
 class CheckpointError(ValueError):

@@ -186,6 +186,22 @@ class Snapshots(Operation):
         run._snapshot()
 
 
+def snapshot_arrays(engine, contacts: bool = True) -> tuple[dict, dict]:
+    """The engine's particles and (optionally) contacts as the arguments of
+    :meth:`siloflow.io.SnapshotWriter.append`: (particles, {"contacts": ..., "wall_contacts": ...})."""
+    e = engine
+    particles = {"id": e.ids, "species": e.species, "radius": e.radii, "position": e.positions,
+                 "velocity": e.velocities, "angular_velocity": e.angular_velocities, "orientation": e.orientations}
+    if not contacts:
+        return particles, {}
+    c = e.contacts()
+    return particles, {
+        "contacts": dict(pair=c.pairs, force=c.pair_force, point=c.pair_point, overlap=c.pair_overlap,
+                         spring=c.pair_spring),
+        "wall_contacts": dict(pair=c.wall_pairs, force=c.wall_force, point=c.wall_point, overlap=c.wall_overlap,
+                              spring=c.wall_spring)}
+
+
 class Checkpoints(Operation):
     """A checkpoint every ``rows`` rows of a phase that goes on, and at the start of each phase."""
 

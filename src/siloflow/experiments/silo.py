@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import errno
 import json
-import shutil
 import time as wallclock
 from pathlib import Path
 
@@ -29,14 +28,14 @@ import numpy as np
 
 from ..analysis.flow import steady_rows, summarize_flow
 from ..engine import Engine, NumericalError, resolve_device
-from ..io.rundir import RunDirectory, RunDirectoryError, os_error_line
+from ..io.rundir import RunDirectory, RunDirectoryError, copy_snapshots, os_error_line
 from ..io.snapshots import SnapshotSeries, SnapshotWriter
 from .checkpoint import CheckpointError, checkpoints, latest_checkpoint, set_aside, write_checkpoint
 from .config import Config, ConfigError, config_from_dict
 from .gas import reentry_positions
 from .measurements import measurements, packing, surface_layer
 from .operations import (STEPPING, Checkpoints, Event, HealthCheck, Measurement, Operation, Progress, Snapshots,
-                         Status, Table, ThreadReport, thread_shares)
+                         Status, Table, ThreadReport, snapshot_arrays, thread_shares)
 from .protocol import SETTLE_PACKING_MAX_RATIO, make_gas, paper_protocol  # noqa: F401  (its home was here)
 from .state import PHASES, RunState
 
@@ -178,7 +177,7 @@ class SiloRun:
             run._made = made
             return run
         except BaseException:
-            _undo(files, made)
+            files.undo(made)
             raise
 
     @classmethod
@@ -257,9 +256,9 @@ class SiloRun:
         run._check_columns(where)
         for refused_path, reason in refused:
             run._log(f"refused {reason}; kept as {set_aside(refused_path).name}")
-        for line in run._restore_tables():
+        for line in files.restore_tables(run.tables):
             run._log(line)
-        run._log(run._trim_snapshots(SnapshotSeries(files.path)))
+        run._log(files.trim_snapshots(run._snapshots, state.snapshots))
         run._log(f"resumed from {path.name} (phase {state.phase}, t = {engine.time:.6g} s) on the {engine.device}")
         return run
 
@@ -303,15 +302,15 @@ class SiloRun:
             files.write_text("config.toml", config.to_toml())
             files.write_json("resolved.json", config.resolved())
             run._write_tables()
-            run._copy_snapshots(SnapshotSeries(bed_files.path))  # the bed's phases: cg knows the opening
+            copy_snapshots(run._snapshots, SnapshotSeries(bed_files.path), state.snapshots)  # cg knows the opening
             run._log(f"branched from the settled bed {bed} ({path.name}): R = {config.silo.orifice_radius:.4g} m, "
                      f"outlet {config.protocol.outlet_mode}")
             run._checkpoint()
         except OSError as error:
-            _undo(files, made)
+            files.undo(made)
             raise RunError(os_error_line(error, files.path)) from None
         except BaseException:
-            _undo(files, made)
+            files.undo(made)
             raise
         return run
 
@@ -323,53 +322,6 @@ class SiloRun:
     def _write_tables(self) -> None:
         for name, text in self.tables.items():
             self.files.write_text(name, text)
-
-    def _restore_tables(self) -> list[str]:
-        """Make each table on disk the checkpoint's; lines saying what was done."""
-        lines = []
-        for name, text in self.tables.items():
-            on_disk = self.files.table_text(name)
-            if on_disk == text:
-                continue
-            if on_disk is not None and on_disk.startswith(text):
-                extra = on_disk.count("\n") - text.count("\n")
-                lines.append(f"{name}: {extra} row(s) after the checkpoint cut")
-            elif on_disk is None or text.startswith(on_disk):
-                lines.append(f"{name}: {'missing' if on_disk is None else 'cut short'}; restored from the checkpoint")
-            else:
-                kept = self.files.file(f"{name}.replaced-{wallclock.strftime('%Y%m%d-%H%M%S')}")
-                self.files.file(name).rename(kept)
-                lines.append(f"{name} disagreed with the checkpoint: kept as {kept.name}, restored from the "
-                             "checkpoint")
-            self.files.write_text(name, text)
-        return lines
-
-    def _trim_snapshots(self, series: SnapshotSeries) -> str:
-        """Make the run's snapshot series the checkpoint's first ``snapshots`` (a run written
-        before keeps its ``snapshots.h5`` untouched; the ones the run keeps are copied out)."""
-        count = self.state.snapshots
-        if series.path.is_dir() or not series.exists:
-            self._snapshots.keep_first(count)
-        else:
-            return self._copy_snapshots(series)
-        have = [e["index"] for e in series.list()] if series.exists else []
-        missing = sorted(set(range(count)) - set(have))
-        return f"snapshots: {count} kept" + (f"; missing: {missing}" if missing else "")
-
-    def _copy_snapshots(self, series: SnapshotSeries) -> str:
-        """Copy the first ``snapshots`` of another series (a bed's, or a ``snapshots.h5``)."""
-        count = self.state.snapshots
-        self._snapshots.keep_first(0)
-        if not series.exists:
-            return f"snapshots: none to copy from {series.path}"
-        try:
-            for snapshot in series.list():
-                if snapshot["index"] < count:
-                    self._snapshots.copy_from(series, snapshot["index"])
-        except ValueError as error:
-            return f"snapshots: {error}; later snapshots are written from index {count} on"
-        return f"snapshots: {count} copied from {series.path}" + (f" ({'; '.join(series.damaged)})"
-                                                                   if series.damaged else "")
 
     def _check_columns(self, where: str) -> None:
         given = {c for p in self.protocol.values() for c in p.columns}
@@ -516,12 +468,12 @@ class SiloRun:
                 raise RunError(f"{where}; the run stopped, its last checkpoint is intact ({fix}, then --resume)") \
                     from None
             if self._made:  # nothing worth keeping yet: leave no half-made directory behind
-                _undo(self.files, True)
+                self.files.undo(True)
             raise RunError(f"{where}; the run stopped before its first checkpoint") from None
         except MemoryError:
             if checkpoints(self.files.checkpoints):
                 raise  # the last checkpoint is intact
-            _undo(self.files, self._made)  # nothing worth keeping yet: as if the run had not started
+            self.files.undo(self._made)  # nothing worth keeping yet: as if the run had not started
             done = "made for it, was removed" if self._made else "holds none of its files any more"
             raise RunError(f"out of memory before the first checkpoint of the run; {self.directory}, {done}") from None
         finally:
@@ -582,46 +534,25 @@ def _check_threads(threads) -> None:
 
 
 def _existing(files: RunDirectory) -> list[str]:
-    if files.path.exists() and not files.path.is_dir():
-        raise RunError(f"--out {files.path} exists and is not a directory")
-    return files.present()
+    try:
+        return files.existing()
+    except RunDirectoryError as error:
+        raise RunError(f"--out {error}") from None
 
 
 def _make(files: RunDirectory) -> bool:
     """Create and lock the directory; True when it was made here (so a failure can remove it)."""
     try:
-        made = files.make()
+        return files.create()
     except RunDirectoryError as error:
         raise RunError(str(error)) from None
-    try:
-        _lock(files)
-    except BaseException:  # someone else's run: leave every file of it alone
-        if made:
-            shutil.rmtree(files.path, ignore_errors=True)
-        raise
-    return made
 
 
 def _lock(files: RunDirectory) -> None:
     try:
-        files.lock.acquire()
+        files.acquire()
     except RunDirectoryError as error:
         raise RunError(str(error)) from None
-    except OSError as error:
-        raise RunError(os_error_line(error, files.path)) from None
-
-
-def _undo(files: RunDirectory, made: bool) -> None:
-    """After a failed start: remove the directory if it was made for this run, else what was written."""
-    files.lock.release()
-    try:
-        if made:
-            shutil.rmtree(files.path)
-        else:
-            files.remove_run_files()
-            files.file(".lock").unlink(missing_ok=True)
-    except OSError:
-        pass
 
 
 def _engine(engine_state, config: Config, threads, device: str) -> Engine:
@@ -658,19 +589,10 @@ def _checked_tables(where: str, files: RunDirectory, record: dict, state: RunSta
     recorded, the files cut to its rows (refused when a file has fewer)."""
     if "tables" in record:
         return dict(record["tables"])
-    tables = {}
-    for name, counter in ROW_COUNTERS.items():
-        try:
-            text = files.table_text(name)
-        except RunDirectoryError as error:
-            raise RunError(f"{where}: {error}") from None
-        rows = getattr(state, counter)
-        lines = (text or "").splitlines(keepends=True)
-        if len(lines) < rows + 1:
-            raise RunError(f"{where}: {name} has {max(0, len(lines) - 1)} row(s), the checkpoint needs {rows}: it was "
-                           "cut or deleted (this checkpoint predates the tables' copy in checkpoints)")
-        tables[name] = "".join(lines[: rows + 1])
-    return tables
+    try:
+        return files.tables_cut_to({name: getattr(state, counter) for name, counter in ROW_COUNTERS.items()})
+    except RunDirectoryError as error:
+        raise RunError(f"{where}: {error}") from None
 
 
 def _before_opening(config: Config) -> dict:
@@ -696,51 +618,12 @@ def _differences(a: dict, b: dict, prefix: str = "") -> list[tuple[str, object, 
     return out
 
 
-def snapshot_arrays(engine, contacts: bool = True) -> tuple[dict, dict]:
-    """The engine's particles and (optionally) contacts as the arguments of
-    :meth:`siloflow.io.SnapshotWriter.append`: (particles, {"contacts": ..., "wall_contacts": ...})."""
-    e = engine
-    particles = {"id": e.ids, "species": e.species, "radius": e.radii, "position": e.positions,
-                 "velocity": e.velocities, "angular_velocity": e.angular_velocities, "orientation": e.orientations}
-    if not contacts:
-        return particles, {}
-    c = e.contacts()
-    return particles, {
-        "contacts": dict(pair=c.pairs, force=c.pair_force, point=c.pair_point, overlap=c.pair_overlap,
-                         spring=c.pair_spring),
-        "wall_contacts": dict(pair=c.wall_pairs, force=c.wall_force, point=c.wall_point, overlap=c.wall_overlap,
-                              spring=c.wall_spring)}
-
-
 def run_directory_info(directory: str | Path) -> dict:
-    """What a run directory holds: config, phase, progress, summary, snapshots, checkpoints. A
-    damaged file is reported under ``problems`` instead of failing the whole."""
+    """What a run directory holds (:meth:`siloflow.io.RunDirectory.info`), its config validated."""
     files = RunDirectory(directory)
     try:
-        files.require_run()
-        config = config_from_dict(files.config_data(), str(files.file("config.toml")))
+        info = files.info()
+        info["config"] = config_from_dict(info["config"], str(files.file("config.toml")))
     except (RunDirectoryError, ConfigError) as error:
         raise RunError(str(error)) from None
-    info: dict = {"directory": str(files.path), "config": config, "problems": []}
-    for name, read in (("status", files.status), ("summary", files.summary), ("resolved", files.resolved)):
-        try:
-            value = read()
-        except RunDirectoryError as error:
-            info["problems"].append(str(error))
-            continue
-        if value is not None:
-            info[name] = value
-    series = files.snapshots
-    if series.exists:
-        try:
-            info["snapshots"] = series.list()
-        except ValueError as error:
-            info["problems"].append(str(error))
-        info["problems"] += series.damaged
-    info["checkpoints"] = [p.name for p in checkpoints(files.checkpoints)]
-    try:
-        info["flow_rows"] = files.table_rows("flow.csv")
-    except RunDirectoryError as error:
-        info["problems"].append(str(error))
-        info["flow_rows"] = 0
     return info

@@ -14,6 +14,8 @@
 Every whole-file write goes to a temporary name, is fsynced and renamed over the old file, so a
 kill at any instant leaves the old file or the new one. The experiment writes through
 :class:`RunDirectory`; ``cg``, ``report``, ``reproduce`` and ``siloflow info`` read through it.
+It also holds a run's lifecycle on disk: making and locking the directory, undoing a failed
+start, and the repairs of a resume (tables made the checkpoint's, snapshots after it removed).
 It knows nothing of the engine.
 """
 
@@ -32,11 +34,12 @@ from pathlib import Path
 import numpy as np
 
 from .durable import fsync_directory, write_atomic
-from .snapshots import SnapshotSeries
+from .snapshots import SnapshotSeries, SnapshotWriter
 
 CONFIG, RESOLVED, STATUS, SUMMARY, LOG = "config.toml", "resolved.json", "status.json", "summary.json", "log.txt"
 TABLES = ("settling.csv", "flow.csv")
 SNAPSHOTS, LEGACY_SNAPSHOTS, CHECKPOINTS, LOCK = "snapshots", "snapshots.h5", "checkpoints", ".lock"
+CHECKPOINT_PATTERN = "checkpoint-*.npz"
 # What a run writes: ``--force`` replaces these, a restart moves them aside, nothing else is touched.
 RUN_FILES = (CONFIG, RESOLVED, *TABLES, SNAPSHOTS, LEGACY_SNAPSHOTS, CHECKPOINTS, STATUS, SUMMARY, LOG)
 
@@ -211,6 +214,126 @@ class RunDirectory:
     def checkpoints(self) -> Path:
         return self.path / CHECKPOINTS
 
+    def checkpoint_files(self) -> list[Path]:
+        """The checkpoint files, oldest first."""
+        return sorted((self.path / CHECKPOINTS).glob(CHECKPOINT_PATTERN))
+
+    def info(self) -> dict:
+        """What the directory holds, for ``siloflow info``: ``config`` (config.toml as a dict),
+        ``status``, ``summary``, ``resolved`` (where present), ``snapshots`` (their list),
+        ``checkpoints`` (names), ``flow_rows``; a damaged file is named under ``problems``
+        instead of failing the whole. RunDirectoryError when it is not a run."""
+        self.require_run()
+        info: dict = {"directory": str(self.path), "config": self.config_data(), "problems": []}
+        for name, read in (("status", self.status), ("summary", self.summary), ("resolved", self.resolved)):
+            try:
+                value = read()
+            except RunDirectoryError as error:
+                info["problems"].append(str(error))
+                continue
+            if value is not None:
+                info[name] = value
+        series = self.snapshots
+        if series.exists:
+            try:
+                info["snapshots"] = series.list()
+            except ValueError as error:
+                info["problems"].append(str(error))
+            info["problems"] += series.damaged
+        info["checkpoints"] = [p.name for p in self.checkpoint_files()]
+        try:
+            info["flow_rows"] = self.table_rows("flow.csv")
+        except RunDirectoryError as error:
+            info["problems"].append(str(error))
+            info["flow_rows"] = 0
+        return info
+
+    # ------------------------------------------------------------------ lifecycle
+    def existing(self) -> list[str]:
+        """The run files here (:meth:`present`); RunDirectoryError when the path is not a directory."""
+        if self.path.exists() and not self.path.is_dir():
+            raise RunDirectoryError(f"{self.path} exists and is not a directory")
+        return self.present()
+
+    def acquire(self) -> None:
+        """Take the lock; RunDirectoryError (one line) when another process holds it or it cannot be made."""
+        try:
+            self.lock.acquire()
+        except OSError as error:
+            raise RunDirectoryError(os_error_line(error, self.path)) from None
+
+    def create(self) -> bool:
+        """Make the directory if need be and lock it; True when it was made here (so that a failed
+        start can remove it). A directory made here is removed again when the lock is refused."""
+        made = self.make()
+        try:
+            self.acquire()
+        except BaseException:  # someone else's run: leave every file of it alone
+            if made:
+                shutil.rmtree(self.path, ignore_errors=True)
+            raise
+        return made
+
+    def undo(self, made: bool) -> None:
+        """After a failed start: remove the directory if it was made for the run, else what the
+        run wrote; the lock is given up."""
+        self.lock.release()
+        try:
+            if made:
+                shutil.rmtree(self.path)
+            else:
+                self.remove_run_files()
+                (self.path / LOCK).unlink(missing_ok=True)
+        except OSError:
+            pass
+
+    # ------------------------------------------------------------------ repairs of a resume (hold the lock)
+    def tables_cut_to(self, rows: dict[str, int]) -> dict[str, str]:
+        """Each table's text up to ``rows[name]`` rows (for a checkpoint that recorded only its row
+        counts); RunDirectoryError when a file has fewer."""
+        tables = {}
+        for name, count in rows.items():
+            lines = (self.table_text(name) or "").splitlines(keepends=True)
+            if len(lines) < count + 1:
+                raise RunDirectoryError(f"{name} has {max(0, len(lines) - 1)} row(s), the checkpoint needs {count}: "
+                                        "it was cut or deleted (this checkpoint predates the tables' copy in "
+                                        "checkpoints)")
+            tables[name] = "".join(lines[: count + 1])
+        return tables
+
+    def restore_tables(self, tables: dict[str, str]) -> list[str]:
+        """Make each table on disk the text in ``tables`` (the checkpoint's): rows after it cut, a
+        file cut short or missing restored, one that disagrees kept as ``*.replaced-<time>``;
+        lines saying what was done."""
+        lines = []
+        for name, text in tables.items():
+            on_disk = self.table_text(name)
+            if on_disk == text:
+                continue
+            if on_disk is not None and on_disk.startswith(text):
+                extra = on_disk.count("\n") - text.count("\n")
+                lines.append(f"{name}: {extra} row(s) after the checkpoint cut")
+            elif on_disk is None or text.startswith(on_disk):
+                lines.append(f"{name}: {'missing' if on_disk is None else 'cut short'}; restored from the checkpoint")
+            else:
+                kept = self.path / f"{name}.replaced-{time.strftime('%Y%m%d-%H%M%S')}"
+                (self.path / name).rename(kept)
+                lines.append(f"{name} disagreed with the checkpoint: kept as {kept.name}, restored from the "
+                             "checkpoint")
+            self.write_text(name, text)
+        return lines
+
+    def trim_snapshots(self, writer: SnapshotWriter, count: int) -> str:
+        """Make the run's snapshot series its first ``count`` (a run written before keeps its
+        ``snapshots.h5`` untouched; the ones the run keeps are copied out); a line saying so."""
+        series = SnapshotSeries(self.path)
+        if not (series.path.is_dir() or not series.exists):
+            return copy_snapshots(writer, series, count)
+        writer.keep_first(count)
+        have = [e["index"] for e in series.list()] if series.exists else []
+        missing = sorted(set(range(count)) - set(have))
+        return f"snapshots: {count} kept" + (f"; missing: {missing}" if missing else "")
+
     # ------------------------------------------------------------------ writing (hold the lock)
     def make(self) -> bool:
         """Create the directory (and its parents); True when it did not exist before."""
@@ -265,4 +388,21 @@ class RunDirectory:
         return target
 
 
-__all__ = ["RunDirectory", "RunDirectoryError", "RunLock", "RUN_FILES", "TABLES", "os_error_line", "read_table"]
+def copy_snapshots(writer: SnapshotWriter, series: SnapshotSeries, count: int) -> str:
+    """Make ``writer``'s series the first ``count`` snapshots of another ``series`` (a bed's, or a
+    ``snapshots.h5``); a line saying what was copied."""
+    writer.keep_first(0)
+    if not series.exists:
+        return f"snapshots: none to copy from {series.path}"
+    try:
+        for snapshot in series.list():
+            if snapshot["index"] < count:
+                writer.copy_from(series, snapshot["index"])
+    except ValueError as error:
+        return f"snapshots: {error}; later snapshots are written from index {count} on"
+    return f"snapshots: {count} copied from {series.path}" + (f" ({'; '.join(series.damaged)})"
+                                                               if series.damaged else "")
+
+
+__all__ = ["RunDirectory", "RunDirectoryError", "RunLock", "RUN_FILES", "TABLES", "CHECKPOINT_PATTERN",
+           "copy_snapshots", "os_error_line", "read_table"]

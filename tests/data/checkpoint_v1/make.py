@@ -1,8 +1,8 @@
-"""Make the version-1 checkpoints of tests/test_checkpoint_migration.py with siloflow 0.x at
-commit e33d8ef (the last version whose checkpoints are version 1):
+"""Make the version-1 checkpoints of tests/test_checkpoint_migration.py with siloflow at commit
+e33d8ef (the last one whose checkpoints are version 1):
 
     git worktree add /tmp/old e33d8ef
-    PYTHONPATH=/tmp/old/src python tests/data/checkpoint_v1/make.py tests/data/checkpoint_v1
+    PYTHONPATH=/tmp/old/src:/tmp/old/benchmarks python tests/data/checkpoint_v1/make.py tests/data/checkpoint_v1
 
 It runs benchmarks/kill_points.py's small run to its end keeping every checkpoint, and a branch
 of its settled bed with a smaller orifice; it keeps a few checkpoints of each (settling, the
@@ -16,25 +16,14 @@ import sys
 import tempfile
 from pathlib import Path
 
-from siloflow.experiments import SiloRun, config_from_dict, read_checkpoint
-
 R_B = 1 / 64
-CONFIG = {
-    "seed": 5,
-    "particles": {"count": 120},
-    "material": {"youngs_modulus": 1.2e7},
-    "silo": {"cylinder_radius": 8 * R_B, "orifice_radius": 3 * R_B},
-    "protocol": {"gas_solid_fraction": 0.38, "settle_threshold": 1e-3, "settle_max_time": 0.3,
-                 "discharge_duration": 0.1},
-    "numerics": {"dt_fraction": 0.05},
-    "measurements": {"interval": 0.02},
-    "output": {"snapshot_interval": 0.02, "checkpoint_interval": 0.04, "keep_checkpoints": 100,
-               "snapshot_contacts": False},
-}
+OUTPUT = {"checkpoint_interval": 0.04, "keep_checkpoints": 100, "snapshot_contacts": False}
 BRANCH = {"silo": {"orifice_radius": 2.5 * R_B}}
 
 
-def digests(directory: Path) -> dict:
+def digests(directory: Path, first_snapshot: int = 0) -> dict:
+    """SHA-256 of the tables, the summary (less wall_time and the machine's threading) and each
+    snapshot from index ``first_snapshot`` on."""
     out = {name: hashlib.sha256((directory / name).read_bytes()).hexdigest() for name in ("settling.csv", "flow.csv")}
     summary = json.loads((directory / "summary.json").read_text())
     summary.pop("wall_time")
@@ -42,11 +31,14 @@ def digests(directory: Path) -> dict:
     summary["steps_by_threads"] = threads.get("steps_by_threads")
     out["summary.json"] = hashlib.sha256(json.dumps(summary, sort_keys=True).encode()).hexdigest()
     for path in sorted((directory / "snapshots").glob("*.h5")):
-        out[f"snapshots/{path.name}"] = hashlib.sha256(path.read_bytes()).hexdigest()
+        if int(path.stem) >= first_snapshot:
+            out[f"snapshots/{path.name}"] = hashlib.sha256(path.read_bytes()).hexdigest()
     return out
 
 
 def keep(run: Path, target: Path, pick) -> list[str]:
+    from siloflow.experiments import read_checkpoint
+
     """Copy config.toml and the checkpoints that ``pick(record)`` chooses; their names."""
     target.mkdir(parents=True)
     shutil.copy(run / "config.toml", target / "config.toml")
@@ -60,7 +52,12 @@ def keep(run: Path, target: Path, pick) -> list[str]:
 
 
 def main(out: Path) -> None:
-    data = json.loads(json.dumps(CONFIG))
+    import kill_points
+
+    from siloflow.experiments import SiloRun, config_from_dict
+
+    data = json.loads(json.dumps(kill_points.CONFIG))  # the small run, with every checkpoint kept
+    data["output"].update(OUTPUT)
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         config = config_from_dict(data, "v1", preset="tiny")
@@ -86,6 +83,7 @@ def main(out: Path) -> None:
         cases["branch"] = keep(tmp / "branch", out / "branch", lambda r: r["phase"] == "discharge" and r["row"] > 0
                                and not seen and not seen.add(1))
         expected = {name: digests(tmp / name) for name in ("run", "branch")}
+        from siloflow.experiments import read_checkpoint
         counts = {}
         for name, kept in cases.items():
             for checkpoint in kept:
