@@ -55,3 +55,28 @@ def test_the_migration_gives_this_version_s_record():
     assert state.operations == {"flow_rate": {"mass_out": 0.5, "last_outflow": 0.0},
                                 "free_surface": {"surface": [[0.1, 0.2]]}}
     assert state.thread_steps == {} and state.rng is None and state.flow_rows == 3
+
+
+def test_a_branch_of_a_version_1_bed_discharges_as_the_version_that_wrote_it(tmp_path):
+    """A sweep's settled bed of version 1 branches with this version: the branch has the new
+    columns (W_f_k) and, without them, the bytes of the earlier version's branch."""
+    from siloflow.experiments import config_from_dict
+    from siloflow.io import RunDirectory
+
+    opening = next(name for name in EXPECTED["cases"]["run"]
+                   if RunState.from_json(read_checkpoint(DATA / "run" / name)[1]["state"]).at_opening)
+    bed = tmp_path / "bed"
+    (bed / "checkpoints").mkdir(parents=True)
+    shutil.copy(DATA / "run" / "config.toml", bed / "config.toml")
+    shutil.copy(DATA / "run" / opening, bed / "checkpoints" / opening)
+    config = config_from_dict(RunDirectory(DATA / "branch").config_data(), "branch")
+    SiloRun.branch(bed, config, tmp_path / "branch", threads=1).run()
+    flow = tmp_path / "branch" / "flow.csv"
+    lines = flow.read_text().splitlines(keepends=True)
+    species = config.species_table().count
+    assert lines[0].rstrip("\n").split(",")[-species:] == [f"W_f_{k}" for k in range(species)]
+    flow.write_text("".join(",".join(line.rstrip("\n").split(",")[:-species]) + "\n" for line in lines))
+    first = EXPECTED["snapshots_at"][f"run/{opening}"]
+    expected = {k: v for k, v in EXPECTED["digests"]["branch"].items()
+                if not k.startswith("snapshots/") or int(Path(k).stem) >= first}
+    assert make_v1.digests(tmp_path / "branch", first) == expected

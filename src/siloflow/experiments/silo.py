@@ -36,7 +36,7 @@ from .gas import reentry_positions
 from .measurements import measurements, packing, surface_layer
 from .operations import (STEPPING, Checkpoints, Event, HealthCheck, Measurement, Operation, Progress, Snapshots,
                          Status, Table, ThreadReport, snapshot_arrays, thread_shares)
-from .protocol import SETTLE_PACKING_MAX_RATIO, make_gas, paper_protocol  # noqa: F401  (its home was here)
+from .protocol import make_gas, paper_protocol
 from .state import PHASES, RunState
 
 # The columns of the tables in their documented order; a measurement's other columns follow.
@@ -190,7 +190,7 @@ class SiloRun:
             run._write_tables()
         except OSError as error:
             raise RunError(os_error_line(error, files.path)) from None
-        run._log(f"created: N = {config.particles.count}, {len(run.species.radius)} species, "
+        run.log(f"created: N = {config.particles.count}, {len(run.species.radius)} species, "
                  f"dt = {config.time_step():.4g} s, device {device}")
         return run
 
@@ -246,7 +246,7 @@ class SiloRun:
                                "(the files there are moved to previous-<time>/)") from None
             aside = files.move_aside()
             run = cls._start(files, config, threads, reporter, device, operations)
-            run._log(f"restarted: no checkpoint to resume from; the earlier files are in {aside.name}/")
+            run.log(f"restarted: no checkpoint to resume from; the earlier files are in {aside.name}/")
             return run
         state = _run_state(where, record)
         _check_config(where, config, record, files)
@@ -255,11 +255,11 @@ class SiloRun:
         run = cls(files, config, engine, state, threads, reporter, device, tables, operations)
         run._check_columns(where)
         for refused_path, reason in refused:
-            run._log(f"refused {reason}; kept as {set_aside(refused_path).name}")
+            run.log(f"refused {reason}; kept as {set_aside(refused_path).name}")
         for line in files.restore_tables(run.tables):
-            run._log(line)
-        run._log(files.trim_snapshots(run._snapshots, state.snapshots))
-        run._log(f"resumed from {path.name} (phase {state.phase}, t = {engine.time:.6g} s) on the {engine.device}")
+            run.log(line)
+        run.log(files.trim_snapshots(run._snapshots, state.snapshots))
+        run.log(f"resumed from {path.name} (phase {state.phase}, t = {engine.time:.6g} s) on the {engine.device}")
         return run
 
     @classmethod
@@ -303,7 +303,7 @@ class SiloRun:
             files.write_json("resolved.json", config.resolved())
             run._write_tables()
             copy_snapshots(run._snapshots, SnapshotSeries(bed_files.path), state.snapshots)  # cg knows the opening
-            run._log(f"branched from the settled bed {bed} ({path.name}): R = {config.silo.orifice_radius:.4g} m, "
+            run.log(f"branched from the settled bed {bed} ({path.name}): R = {config.silo.orifice_radius:.4g} m, "
                      f"outlet {config.protocol.outlet_mode}")
             run._checkpoint()
         except OSError as error:
@@ -345,7 +345,6 @@ class SiloRun:
         self.files.log(message)
         self.reporter.event(message)
 
-    _log = log
 
     def thread_report(self) -> dict:
         """How the run steps (:meth:`siloflow.experiments.operations.ThreadReport.report`)."""
@@ -365,7 +364,8 @@ class SiloRun:
         """Write a checkpoint: the engine, the run's state (each operation's too), config and tables."""
         self._threads.count(self)
         self.state.rng = self.rng.bit_generator.state
-        self.state.operations = {op.name: op.state() for op in self.operations if op.name and op.state() is not None}
+        kept = {op.name: op.state() for op in self.operations if op.name}
+        self.state.operations = {name: data for name, data in kept.items() if data is not None}
         record = {"state": self.state.to_json(), "config": _comparable(self.config), "tables": self.tables}
         write_checkpoint(self.files.checkpoints, self.engine.state(), record, keep=self.config.output.keep_checkpoints)
 
@@ -456,7 +456,7 @@ class SiloRun:
         try:
             return self._run(until)
         except NumericalError as error:
-            self._log(f"stopped: {error}")
+            self.log(f"stopped: {error}")
             Status.write(self, error=str(error))
             raise RunError(f"{self.directory}: {error}; the last checkpoint is intact") from None
         except OSError as error:
