@@ -149,3 +149,11 @@ def test_a_run_resumed_in_the_discharge_repeats_the_added_measurement(tmp_path):
     full = tmp_path / "full"
     SiloRun.create(config, full, threads=1, operations=[Below()]).run()
     assert kill_points.outputs(directory) == kill_points.outputs(full)
+
+
+def test_the_flow_per_species_counts_the_particles_put_back_in_reinsert_mode(tmp_path):
+    SiloRun.create(small(protocol={"outlet_mode": "reinsert"}), tmp_path / "run", threads=1).run()
+    flow = read_table(tmp_path / "run" / "flow.csv")
+    species = np.sum([flow[f"W_f_{k}"] for k in range(7)], axis=0)
+    np.testing.assert_allclose(species, flow["W_f"], rtol=1e-12, atol=1e-12)
+    assert flow["n_particles"][-1] == 120 and flow["mass_out"][-1] > 0

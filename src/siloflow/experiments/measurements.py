@@ -37,8 +37,8 @@ def packing(config, pos, radii) -> tuple[float, float, float]:
 
 
 class Energies(Measurement):
-    """E_kin, E_rot, E_pot (J): translational and rotational kinetic energy, gravitational
-    potential energy above z = 0; with ``ratio`` (the settling table) also (E_kin + E_rot)/E_pot."""
+    """E_kin, E_rot, E_pot (J): translational and rotational kinetic energy and Σ m g z; for the
+    settling table (``table="settling.csv"``) also ratio = (E_kin + E_rot)/E_pot (∞ for E_pot ≤ 0)."""
 
     def __init__(self, table: str = "flow.csv"):
         self.table = table
