@@ -134,6 +134,8 @@ BAD_FILES = [
     ("over a MiB", _written(b"#" * (2 << 20) + b"\n"), "c.toml' is larger than 1 MiB"),
     ("a 5000-digit count", _written(b'preset = "tiny"\n[particles]\ncount = ' + b"9" * 5000 + b"\n"),
      "c.toml: particles.count = 999999999999… (5000 digits) has more digits than Python reads"),
+    ("a key set twice", _written(b'preset = "tiny"\n[particles]\ncount = 300\ncount = 400\n'),
+     "c.toml: not valid TOML (Cannot overwrite a value (at line 4, column 12): `count = 400`)"),
     ("a 5000-digit seed in an array", _written(b"seed = [" + b"1" * 5000 + b"]\n"),
      "c.toml: seed[0] = 111111111111… (5000 digits)"),
 ]

@@ -427,7 +427,7 @@ def parse_toml(data: bytes, path: Path, what: str = "config file") -> dict:
     try:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as error:
-        raise ConfigError(f"{path}: not valid TOML ({error})") from None
+        raise ConfigError(f"{path}: not valid TOML ({error}{_quoted_line(text, str(error))})") from None
     except RecursionError:
         raise ConfigError(f"{path}: its arrays or tables nest too deeply to be a config") from None
     except ValueError as error:  # Python's limit on the digits of an integer (tomllib lets it through)
@@ -435,6 +435,16 @@ def parse_toml(data: bytes, path: Path, what: str = "config file") -> dict:
             raise ConfigError(f"{path}: not valid TOML ({error})") from None
         raise ConfigError(f"{path}: {_long_integer(text) or 'an integer'} has more digits than Python reads "
                           f"({sys.get_int_max_str_digits()}): no key takes such a number") from None
+
+
+def _quoted_line(text: str, message: str) -> str:
+    """``: `count = 400``` for the line a TOML error names, so that the key is in the message."""
+    match = re.search(r"at line (\d+), column", message)
+    lines = text.splitlines()
+    if not match or not 1 <= int(match.group(1)) <= len(lines):
+        return ""
+    line = lines[int(match.group(1)) - 1].strip()
+    return f": `{line[:80]}`" if line else ""
 
 
 _DIGITS = re.compile(r"(?<![\w.])[+-]?\d[\d_]{%d,}" % max(sys.get_int_max_str_digits() - 1, 1))
