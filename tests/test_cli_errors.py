@@ -166,6 +166,14 @@ CASES = [
      ["validate", run_copy(r, t), "--out", str(t / "f.txt")], "f.txt is not a directory"),
     ("reproduce --out a file", lambda t, r: (t / "f.txt").write_text("x") and
      ["reproduce", "--out", str(t / "f.txt")], "f.txt is not a directory"),
+    ("export --index 99999", lambda t, r: ["export-vtu", run_copy(r, t), "--index", "99999"],
+     "--index 99999: snapshot index 99999 is not in"),
+    ("export --index -99999", lambda t, r: ["export-vtu", run_copy(r, t), "--index", "-99999"],
+     "--index -99999: snapshot index -99999 is out of range"),
+    ("bench --steps 0", lambda t, r: ["bench", "--sizes", "1000", "--steps", "0"], "--steps 0: must be a whole"),
+    ("bench --repeats 0", lambda t, r: ["bench", "--sizes", "1000", "--repeats", "0"], "--repeats 0: must be"),
+    ("bench --cache a file", lambda t, r: (t / "f.txt").write_text("x") and
+     ["bench", "--sizes", "1000", "--steps", "10", "--cache", str(t / "f.txt")], "--cache"),
 ]
 
 

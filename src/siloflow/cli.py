@@ -339,7 +339,12 @@ def _cmd_export(args) -> int:
         if not (math.isfinite(args.time) and min(times) - slack <= args.time <= max(times) + slack):
             raise RunError(f"--time {args.time!r}: the snapshots run from t = {min(times):.6g} s to {max(times):.6g} s")
         index = series.nearest(args.time)
-    snapshot = series.read(index)
+    try:
+        snapshot = series.read(index)
+    except ValueError as error:
+        if args.index is None:
+            raise
+        raise RunError(f"--index {args.index}: {error}") from None
     out = Path(args.out) if args.out else series.path.parent / f"snapshot-{snapshot.index:06d}.vtu"
     if out.exists() and not args.force:
         raise RunError(f"--out {out} exists; pass --force to overwrite it")
@@ -567,6 +572,9 @@ def _cmd_bench(args) -> int:
 
     for n in args.sizes:  # before the table's header: a size that cannot fit is one line
         check_size(n)
+    for option, folder in (("--cache", args.cache), ("--keep", args.keep)):
+        if folder is not None:  # before the beds are settled, not after
+            _refuse_unless_folder(folder, option)
     peer = args.peer
     if peer:
         try:
@@ -753,14 +761,14 @@ def parser() -> argparse.ArgumentParser:
     bench = sub.add_parser("bench", help="particle-steps per second on the standard silo benchmark "
                                          "(optionally side by side with LIGGGHTS)")
     bench.add_argument("--sizes", type=_sizes, default=[20_000, 100_000], help="particles, e.g. 20000,100k")
-    bench.add_argument("--steps", type=int, default=2000, help="timed steps per phase (default 2000)")
+    bench.add_argument("--steps", type=_count("--steps"), default=2000, help="timed steps per phase (default 2000)")
     bench.add_argument("--threads", type=_thread_counts, default=[],
                        help="also time siloflow on these fixed CPU thread counts, e.g. 1,2 (by default only "
                             "the count its tuner chooses while running)")
     bench.add_argument("--device", choices=DEVICES, default="cpu", help="where siloflow runs (default cpu)")
     bench.add_argument("--peer", choices=["liggghts"], help="also run the same problem in this code")
     bench.add_argument("--ranks", type=_count("--ranks"), default=2, help="MPI ranks of the peer (default 2)")
-    bench.add_argument("--repeats", type=int, default=1, help="alternate the codes this many times (median)")
+    bench.add_argument("--repeats", type=_count("--repeats"), default=1, help="alternate the codes this many times (median)")
     bench.add_argument("--cache", type=_path("--cache"), help="where settled beds are kept (default ~/.cache/siloflow)")
     bench.add_argument("--keep", type=_path("--keep"), help="write the peer's input, meshes and logs here")
     bench.add_argument("--json", action="store_true", help="JSON lines instead of a table")
