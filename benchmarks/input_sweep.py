@@ -412,15 +412,21 @@ def cases() -> list[Case]:
     add(Case("run: --threads abc", argv("run", "{c}", "--out", "{t}/out", "--threads", "abc"), names="abc"))
     add(Case("run: --device tpu", argv("run", "{c}", "--out", "{t}/out", "--device", "tpu"), names="tpu"))
     add(Case("run: two CONFIG files", argv("run", "{c}", "{c}", "--out", "{t}/out"), names="{c}"))
-    add(Case("run: --resume with a damaged config.toml", with_setup(damage("config.toml", b"\xff\xfe[[["),
-                                                                     argv("run", "--resume", "{r}")),
+    # an unfinished run (no summary.json): a finished one has nothing to resume and reads neither
+    unfinished = damage("summary.json", how="remove")
+    add(Case("run: --resume with a damaged config.toml", with_setup(
+        lambda t, r: [unfinished(t, r), damage("config.toml", b"\xff\xfe[[[")(t, r)], argv("run", "--resume", "{r}")),
              needs_run=True, names="config.toml"))
     add(Case("run: --resume with checkpoints/ removed", with_setup(damage("checkpoints", how="remove"),
                                                                     argv("run", "--resume", "{r}")),
              needs_run=True, expect="either", names="checkpoint", may_change=("run",)))
     add(Case("run: --resume with a truncated checkpoint", with_setup(
-        lambda t, r: [p.write_bytes(p.read_bytes()[:100]) for p in (r / "checkpoints").glob("*.npz")],
-        argv("run", "--resume", "{r}", "--restart")), needs_run=True, names="checkpoint"))
+        lambda t, r: [unfinished(t, r)] + [p.write_bytes(p.read_bytes()[:100]) for p in (r / "checkpoints").glob("*.npz")],
+        argv("run", "--resume", "{r}")), needs_run=True, names="checkpoint"))
+    add(Case("run: --resume --restart with a truncated checkpoint", with_setup(
+        lambda t, r: [unfinished(t, r)] + [p.write_bytes(p.read_bytes()[:100]) for p in (r / "checkpoints").glob("*.npz")],
+        argv("run", "--resume", "{r}", "--restart")), needs_run=True, expect="either", names="checkpoint",
+        may_change=("run",)))
     add(Case("run: --resume with config.toml changed to another N",
              with_setup(lambda t, r: (r / "config.toml").write_text(
                  (r / "config.toml").read_text().replace("count = 300", "count = 350")),
@@ -558,9 +564,12 @@ def cases() -> list[Case]:
 
 
 def hashes(root: Path) -> dict[str, str]:
+    """Every file under ``root`` but a run's lock file (whoever opens the run takes it)."""
     out = {}
     for dirpath, dirnames, filenames in os.walk(root):
         for name in filenames:
+            if name == ".lock":
+                continue
             path = Path(dirpath) / name
             rel = str(path.relative_to(root))
             try:
