@@ -485,3 +485,56 @@ def load_config(path: str | Path | None = None, preset: str | None = None) -> Co
     if not data and preset is None:  # it would run the paper's 393,216 particles without a word
         raise ConfigError(f"{path} sets nothing: name a preset in it (preset = \"tiny\") or give --preset")
     return config_from_dict(data, str(path), preset)
+
+
+# ------------------------------------------------------------------ comparing configs
+# What acts only once the orifice is open: a discharge may branch from a bed settled with other values.
+DISCHARGE_KEYS = {"silo": ("orifice_radius",), "protocol": ("discharge_duration", "outlet_mode", "clog_time"),
+                  "output": ("snapshot_interval", "keep_checkpoints", "snapshot_contacts"),
+                  "measurements": ("surface_window", "bulk_slab_offset", "bulk_slab_thickness", "steady_blocks")}
+
+
+def comparable(config: Config) -> dict:
+    """What a config computes: all of it but the preset's name and the device it runs on."""
+    data = config.model_dump(mode="json")
+    data.pop("preset")
+    data["numerics"].pop("device")
+    return data
+
+
+def before_opening(config: Config) -> dict:
+    """The parts of a config that act before the orifice opens (all but ``DISCHARGE_KEYS``)."""
+    data = config.model_dump()
+    data.pop("preset")
+    data["numerics"].pop("device")  # where it runs, not what it computes
+    for section, keys in DISCHARGE_KEYS.items():
+        for key in keys:
+            data[section].pop(key)
+    return data
+
+
+def differences(a: dict, b: dict, prefix: str = "") -> list[tuple[str, object, object]]:
+    """(dotted key, a's value, b's value) of every difference between nested dicts."""
+    out = []
+    for key in sorted(set(a) | set(b)):
+        x, y = a.get(key), b.get(key)
+        if isinstance(x, dict) and isinstance(y, dict):
+            out += differences(x, y, f"{prefix}{key}.")
+        elif x != y:
+            out.append((f"{prefix}{key}", x, y))
+    return out
+
+
+def changes_since(recorded: dict, config: Config) -> str | None:
+    """How ``config`` differs from ``recorded`` (a :func:`comparable` config kept with a run), as
+    "key was → now, ..." (four at most, then how many more); None when it computes the same.
+    Keys added to the config since ``recorded`` was written take their defaults."""
+    try:
+        recorded = comparable(config_from_dict(dict(recorded, preset=None), "the recorded config"))
+    except ConfigError:
+        pass
+    changed = differences(recorded, comparable(config))
+    if not changed:
+        return None
+    keys = ", ".join(f"{key} {was!r} → {now!r}" for key, was, now in changed[:4])
+    return keys + (f" and {len(changed) - 4} more" if len(changed) > 4 else "")

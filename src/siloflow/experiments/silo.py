@@ -31,7 +31,10 @@ from ..engine import Engine, NumericalError, resolve_device
 from ..io.rundir import RunDirectory, RunDirectoryError, copy_snapshots, os_error_line
 from ..io.snapshots import SnapshotSeries, SnapshotWriter
 from .checkpoint import CheckpointError, checkpoints, latest_checkpoint, set_aside, write_checkpoint
-from .config import Config, ConfigError, config_from_dict
+from .config import DISCHARGE_KEYS, Config, ConfigError, changes_since, config_from_dict  # noqa: F401
+from .config import before_opening as _before_opening
+from .config import comparable as _comparable
+from .config import differences as _differences
 from .gas import reentry_positions
 from .measurements import measurements, packing, surface_layer
 from .operations import (STEPPING, Checkpoints, Event, HealthCheck, Measurement, Operation, Progress, Snapshots,
@@ -68,14 +71,6 @@ def _run_state(where: str, record: dict) -> RunState:
         return RunState.from_json(record["state"])
     except (KeyError, TypeError, ValueError) as error:
         raise RunError(f"{where}: the checkpoint's run state is damaged ({error})") from None
-
-
-def _comparable(config: Config) -> dict:
-    """What a config computes: all of it but the preset's name and the device it runs on."""
-    data = config.model_dump(mode="json")
-    data.pop("preset")
-    data["numerics"].pop("device")
-    return data
 
 
 class SiloRun:
@@ -514,11 +509,6 @@ class SiloRun:
         return summary
 
 
-DISCHARGE_KEYS = {"silo": ("orifice_radius",), "protocol": ("discharge_duration", "outlet_mode", "clog_time"),
-                  "output": ("snapshot_interval", "keep_checkpoints", "snapshot_contacts"),
-                  "measurements": ("surface_window", "bulk_slab_offset", "bulk_slab_thickness", "steady_blocks")}
-
-
 def _check_device(device: str) -> str:
     """The device, or a RunError saying why it cannot be used (before anything is written)."""
     try:
@@ -572,16 +562,9 @@ def _check_config(where: str, config: Config, record: dict, files: RunDirectory)
         if resolved is not None and resolved != json.loads(json.dumps(config.resolved())):
             raise RunError(f"{where}: config.toml does not give the run's resolved.json; {advice}")
         return
-    recorded = record["config"]
-    try:  # keys added to the config since the checkpoint was written take their defaults
-        recorded = _comparable(config_from_dict(dict(recorded, preset=None), "the checkpoint's config"))
-    except ConfigError:
-        pass
-    changed = _differences(recorded, _comparable(config))
+    changed = changes_since(record["config"], config)
     if changed:
-        keys = ", ".join(f"{key} {was!r} → {now!r}" for key, was, now in changed[:4])
-        more = f" and {len(changed) - 4} more" if len(changed) > 4 else ""
-        raise RunError(f"{where}: config.toml was changed since the checkpoint ({keys}{more}); {advice}")
+        raise RunError(f"{where}: config.toml was changed since the checkpoint ({changed}); {advice}")
 
 
 def _checked_tables(where: str, files: RunDirectory, record: dict, state: RunState) -> dict:
@@ -593,29 +576,6 @@ def _checked_tables(where: str, files: RunDirectory, record: dict, state: RunSta
         return files.tables_cut_to({name: getattr(state, counter) for name, counter in ROW_COUNTERS.items()})
     except RunDirectoryError as error:
         raise RunError(f"{where}: {error}") from None
-
-
-def _before_opening(config: Config) -> dict:
-    """The parts of a config that act before the orifice opens (all but ``DISCHARGE_KEYS``)."""
-    data = config.model_dump()
-    data.pop("preset")
-    data["numerics"].pop("device")  # where it runs, not what it computes
-    for section, keys in DISCHARGE_KEYS.items():
-        for key in keys:
-            data[section].pop(key)
-    return data
-
-
-def _differences(a: dict, b: dict, prefix: str = "") -> list[tuple[str, object, object]]:
-    """(dotted key, a's value, b's value) of every difference between nested dicts."""
-    out = []
-    for key in sorted(set(a) | set(b)):
-        x, y = a.get(key), b.get(key)
-        if isinstance(x, dict) and isinstance(y, dict):
-            out += _differences(x, y, f"{prefix}{key}.")
-        elif x != y:
-            out.append((f"{prefix}{key}", x, y))
-    return out
 
 
 def run_directory_info(directory: str | Path) -> dict:
