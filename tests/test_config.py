@@ -8,7 +8,8 @@ from pathlib import Path
 import pytest
 
 from siloflow.experiments import PRESETS, ConfigError, config_from_dict, load_config
-from siloflow.experiments.config import R_B
+from siloflow.experiments.config import R_B, with_preset
+from siloflow.reproduce.plan import PLANS, PlanError, make_plan
 
 
 @pytest.mark.parametrize("name, dt", [("tiny", 1.0e-5), ("small", 4.0e-6), ("paper", 6.3e-7)])
@@ -40,6 +41,24 @@ def test_a_file_starts_from_a_preset_and_overrides_keys(tmp_path, mark):
     again = tmp_path / "again.toml"
     again.write_text(c.to_toml())
     assert load_config(again) == c
+
+
+def test_configs_and_plans_take_their_presets_by_one_rule(tmp_path):
+    data = with_preset({"material": {"friction": 0.3}}, PRESETS, "s", "small")
+    assert data["preset"] == "small" and data["material"] == {"youngs_modulus": 1.2e9, "friction": 0.3}
+    assert data["particles"] == PRESETS["small"]["particles"]
+    assert with_preset({"seed": 3}, PRESETS, "s") == {"seed": 3}
+    assert with_preset({}, PLANS, "plan", default="tiny")["run"] == PLANS["tiny"]["run"]
+    with pytest.raises(ConfigError, match="^s: preset = 'tiny' conflicts with --preset small$"):
+        with_preset({"preset": "tiny"}, PRESETS, "s", "small")
+    with pytest.raises(ConfigError, match="^--preset 'huge' is not one of tiny, medium"):
+        with_preset({}, PLANS, "plan", "huge", unknown="--preset ")
+    plan = make_plan("tiny", run={"particles": {"count": 2500}})
+    assert plan.run == {"particles": {"count": 2500}, "silo": PLANS["tiny"]["run"]["silo"]}
+    bad = tmp_path / "plan.toml"
+    bad.write_text('preset = "tiny"\nrun = 3\n')  # a table's key given a number: one line, not a crash
+    with pytest.raises(PlanError, match="run = 3: Input should be a valid dictionary"):
+        make_plan(path=bad)
 
 
 def test_explicit_radii_table(tmp_path):

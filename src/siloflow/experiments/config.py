@@ -354,6 +354,24 @@ def merge_config(base: dict, top: dict) -> dict:
     return out
 
 
+def with_preset(data: dict, presets: dict[str, dict], source: str, preset: str | None = None,
+                default: str | None = None, unknown: str | None = None) -> dict:
+    """``data`` over the preset it names (its ``preset`` key), ``preset`` (a --preset, which the
+    key must not contradict) or else ``default``, merged by :func:`merge_config`, with ``preset``
+    set to the name; ``data`` itself where there is none. A conflict or a name not in ``presets``
+    is a :class:`ConfigError` line: ``{source}: preset = ...``, the unknown name introduced by
+    ``unknown`` where given."""
+    named = data.get("preset")
+    if preset is not None and named is not None and named != preset:
+        raise ConfigError(f"{source}: preset = {named!r} conflicts with --preset {preset}")
+    name = preset or named or default
+    if name is None:
+        return dict(data)
+    if name not in presets:
+        raise ConfigError(f"{unknown or f'{source}: preset = '}{name!r} is not one of {', '.join(presets)}")
+    return {**merge_config(presets[name], data), "preset": name}
+
+
 def validation_message(error: ValidationError, source: str) -> str:
     """The first error of a pydantic validation as one line naming the key and its value."""
     e = error.errors()[0]
@@ -370,16 +388,7 @@ def validation_message(error: ValidationError, source: str) -> str:
 
 def config_from_dict(data: dict, source: str = "config", preset: str | None = None) -> Config:
     """Validate ``data`` on top of its preset (``preset`` argument or key)."""
-    data = dict(data)
-    named = data.get("preset")
-    if preset is not None and named is not None and named != preset:
-        raise ConfigError(f"{source}: preset = {named!r} conflicts with --preset {preset}")
-    name = preset or named
-    if name is not None:
-        if name not in PRESETS:
-            raise ConfigError(f"{source}: preset = {name!r} is not one of {', '.join(PRESETS)}")
-        data = merge_config(PRESETS[name], data)
-        data["preset"] = name
+    data = with_preset(data, PRESETS, source, preset)
     try:
         return Config.model_validate(data)
     except ValidationError as error:

@@ -19,7 +19,7 @@ import tomli_w
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from ..experiments import Config, ConfigError, config_from_dict, merge_config
-from ..experiments.config import parse_toml, read_config_bytes, validation_message
+from ..experiments.config import parse_toml, read_config_bytes, validation_message, with_preset
 
 
 class PlanError(ValueError):
@@ -211,19 +211,11 @@ def make_plan(preset: str | None = None, path: str | Path | None = None, **chang
             data = parse_toml(read_config_bytes(Path(path), "plan file"), Path(path), "plan file")
         except ConfigError as error:
             raise PlanError(str(error).replace("to be a config", "to be a plan")) from None
-    named = data.get("preset")
-    if preset is not None and named is not None and named != preset:
-        raise PlanError(f"{source}: preset = {named!r} conflicts with --preset {preset}")
-    name = preset or named or ("tiny" if path is None else None)
-    if name is not None:
-        if name not in PLANS:
-            raise PlanError(f"--preset {name!r} is not one of {', '.join(PLANS)}")
-        base = {**PLANS[name], "preset": name}
-        data = {**base, **data, "run": merge_config(base.get("run", {}), data.get("run", {}))}
-    changes = {k: v for k, v in changes.items() if v is not None}
-    if "run" in changes:
-        data["run"] = merge_config(data.get("run", {}), changes.pop("run"))
-    data.update(changes)
+    try:
+        data = with_preset(data, PLANS, source, preset, default="tiny" if path is None else None, unknown="--preset ")
+    except ConfigError as error:
+        raise PlanError(str(error)) from None
+    data = merge_config(data, {k: v for k, v in changes.items() if v is not None})
     try:
         return Plan.model_validate(data)
     except ValidationError as error:
