@@ -1,6 +1,9 @@
 """Configuration: presets, overrides, and one clear line for each kind of bad input."""
 
+import dataclasses
+import math
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -8,7 +11,8 @@ from pathlib import Path
 import pytest
 
 from siloflow.experiments import PRESETS, ConfigError, config_from_dict, load_config
-from siloflow.experiments.config import R_B, with_preset
+from siloflow.experiments.config import R_B, MaterialConfig, with_preset
+from siloflow.physics.parameters import Material
 from siloflow.reproduce.plan import PLANS, PlanError, make_plan
 
 
@@ -59,6 +63,27 @@ def test_configs_and_plans_take_their_presets_by_one_rule(tmp_path):
     bad.write_text('preset = "tiny"\nrun = 3\n')  # a table's key given a number: one line, not a crash
     with pytest.raises(PlanError, match="run = 3: Input should be a valid dictionary"):
         make_plan(path=bad)
+
+
+def test_the_material_section_is_made_from_material():
+    """Material declares each constant's default and bounds once; the config's [material] keys
+    are made from them, and both refuse a value past a bound naming the key."""
+    assert list(MaterialConfig.model_fields) == [f.name for f in dataclasses.fields(Material)]
+    assert MaterialConfig().material() == Material()
+    for name, (_, default, constant) in Material.constants().items():
+        assert MaterialConfig.model_fields[name].default == default
+        assert MaterialConfig.model_fields[name].description == constant.description
+        outside = [float(constant.gt)] if constant.gt is not None else []
+        outside += [math.nextafter(constant.ge, -math.inf)] if constant.ge is not None else []
+        outside += [float(constant.lt)] if constant.lt is not None else []
+        outside += [math.nextafter(constant.le, math.inf)] if constant.le is not None else []
+        outside += [10 * constant.most] if constant.most is not None else []
+        outside += ["elastic"] if constant.choices is not None else []
+        for value in outside:
+            with pytest.raises(ValueError, match=f"^material: {name} = {re.escape(repr(value))} "):
+                Material(**{name: value})
+            with pytest.raises(ConfigError, match=f"^m.toml: material[.:] ?{name} = {re.escape(repr(value))}"):
+                config_from_dict({"material": {name: value}}, "m.toml", preset="tiny")
 
 
 def test_explicit_radii_table(tmp_path):

@@ -19,7 +19,7 @@ from typing import Literal
 
 import numpy as np
 import tomli_w
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, create_model, model_validator
 
 from ..engine.state import estimate_bytes
 from ..geometry.silo import Silo
@@ -55,24 +55,26 @@ class ParticlesConfig(_Section):
         return SpeciesTable.paper(self.big_radius, self.species_count, self.smallest_fraction, self.density)
 
 
-class MaterialConfig(_Section):
-    """Contact-law constants (docs/engine.md); see :class:`siloflow.Material`."""
-    contact_model: Literal["linear", "hertz_mindlin"] = Field(
-        "linear", description="the paper's linear spring-dashpot, or Hertz–Mindlin (docs/engine.md)")
-    youngs_modulus: float = Field(120e9, gt=0, description="Y (Pa)")
-    poisson_ratio: float = Field(0.3, gt=-1, lt=0.5, description="ν (Hertz–Mindlin only)")
-    restitution: float = Field(0.88, gt=0, le=1)
-    friction: float = Field(0.5, ge=0)
-    wall_friction: float | None = Field(None, ge=0, description="default: friction")
-    impact_velocity: float = Field(2.77, gt=0, description="V_c (m/s)")
-    normal_stiffness: float | None = Field(None, gt=0, description="one k_n (N/m) for all contacts instead of Hertz "
-                                                                   "(linear only)")
-    tangential_ratio: float = Field(2.0 / 7.0, ge=0, description="k_t / k_n (linear only)")
-    tangential_damping_ratio: float = Field(0.1, ge=0, description="γ_t / γ_n (linear only)")
-    clamp_normal: bool = False
-
+class _MaterialSection(_Section):
     def material(self) -> Material:
         return Material(**self.model_dump())
+
+
+def _material_section() -> type[_MaterialSection]:
+    """The ``[material]`` section, made from :meth:`siloflow.Material.constants`: its keys, types,
+    defaults, descriptions and bounds are Material's (the physical limits, ``most``, are Material's
+    own check, made when the config builds its contact table)."""
+    keys = {}
+    for name, (kind, default, constant) in Material.constants().items():
+        bounds = {b: getattr(constant, b) for b in ("gt", "ge", "lt", "le") if getattr(constant, b) is not None}
+        if constant.choices is not None:
+            kind = Literal[constant.choices]
+        keys[name] = (kind, Field(default, description=constant.description, **bounds))
+    return create_model("MaterialConfig", __base__=_MaterialSection, __module__=__name__,
+                        __doc__="Contact-law constants (docs/engine.md); see :class:`siloflow.Material`.", **keys)
+
+
+MaterialConfig = _material_section()
 
 
 class SiloConfig(_Section):

@@ -6,8 +6,10 @@ inner loop never evaluates a power or a logarithm.
 
 from __future__ import annotations
 
+import functools
 import math
-from dataclasses import dataclass
+import typing
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 
@@ -28,8 +30,65 @@ MAX_GRAVITY_STEP = 1e-4
 
 
 @dataclass(frozen=True)
+class Constant:
+    """The declaration of one material constant, the one place its bounds are written: the
+    config's ``[material]`` keys (:class:`siloflow.experiments.config.MaterialConfig`) are made
+    from these, and :class:`Material` checks its values against them.
+
+    description  the key's description in the config (None: none).
+    unit         SI unit of the value ('' for a pure number).
+    gt ge lt le  the open (gt, lt) and closed (ge, le) bounds of the value's domain; a value must
+                 also be finite.
+    most         largest physical value (in ``unit``), beyond which no solid exists and the contact
+                 tables overflow; refused as "not physical".
+    choices      the values a name may take (then no bounds).
+    """
+
+    description: str | None = None
+    unit: str = ""
+    gt: float | None = None
+    ge: float | None = None
+    lt: float | None = None
+    le: float | None = None
+    most: float | None = None
+    choices: tuple[str, ...] | None = None
+
+    def problem(self, value) -> str:
+        """'' when ``value`` is allowed, else why not, as a phrase after "name = value"."""
+        if self.choices is not None:
+            return "" if value in self.choices else f"must be one of {', '.join(map(repr, self.choices))}"
+        if self.gt is None and self.ge is None and self.lt is None and self.le is None:
+            return ""
+        inside = (math.isfinite(value) and (self.gt is None or value > self.gt) and (self.ge is None or value >= self.ge)
+                  and (self.lt is None or value < self.lt) and (self.le is None or value <= self.le))
+        if not inside:
+            return f"must be {self.domain()}"
+        if self.most is not None and value > self.most:
+            return f"{self.unit} is not physical (at most {self.most:g} {self.unit})"
+        return ""
+
+    def domain(self) -> str:
+        """The bounds in words: "positive", "zero or positive", "in (0, 1]", "at most 3" ..."""
+        low = f"({self.gt:g}" if self.gt is not None else f"[{self.ge:g}" if self.ge is not None else ""
+        high = f"{self.lt:g})" if self.lt is not None else f"{self.le:g}]" if self.le is not None else ""
+        if low and high:
+            return f"in {low}, {high}"
+        if low:
+            words = {"(0": "positive", "[0": "zero or positive"}
+            return words.get(low, f"{'more than' if low[0] == '(' else 'at least'} {low[1:]}")
+        return f"{'less than' if high[-1] == ')' else 'at most'} {high[:-1]}"
+
+
+def _constant(default, **declaration):
+    """A :class:`Material` field with its default and its :class:`Constant` declaration."""
+    return field(default=default, metadata={"constant": Constant(**declaration)})
+
+
+@dataclass(frozen=True)
 class Material:
     """Material and contact-law constants (SI units; defaults are the paper's, docs/engine.md).
+
+    Each field's unit and bounds are declared with it (:class:`Constant`, :meth:`constants`).
 
     contact_model       "linear" (the paper's spring-dashpot, docs/engine.md) or "hertz_mindlin"
                         (:func:`hertz_mindlin_law`).
@@ -48,45 +107,37 @@ class Material:
     clamp_normal        clamp the normal force at zero (no attraction before separation).
     """
 
-    contact_model: str = "linear"
-    youngs_modulus: float = 120e9
-    poisson_ratio: float = 0.3
-    restitution: float = 0.88
-    friction: float = 0.5
-    wall_friction: float | None = None
-    impact_velocity: float = 2.77
-    normal_stiffness: float | None = None
-    tangential_ratio: float = 2.0 / 7.0
-    tangential_damping_ratio: float = 0.1
-    clamp_normal: bool = False
+    contact_model: str = _constant("linear", choices=tuple(CONTACT_MODELS), description=(
+        "the paper's linear spring-dashpot, or Hertz–Mindlin (docs/engine.md)"))
+    youngs_modulus: float = _constant(120e9, unit="Pa", gt=0, most=MAX_YOUNGS_MODULUS, description="Y (Pa)")
+    poisson_ratio: float = _constant(0.3, gt=-1, lt=0.5, description="ν (Hertz–Mindlin only)")
+    restitution: float = _constant(0.88, gt=0, le=1)
+    friction: float = _constant(0.5, ge=0)
+    wall_friction: float | None = _constant(None, ge=0, description="default: friction")
+    impact_velocity: float = _constant(2.77, unit="m/s", gt=0, most=MAX_IMPACT_VELOCITY, description="V_c (m/s)")
+    normal_stiffness: float | None = _constant(None, unit="N/m", gt=0, most=MAX_NORMAL_STIFFNESS, description=(
+        "one k_n (N/m) for all contacts instead of Hertz (linear only)"))
+    tangential_ratio: float = _constant(2.0 / 7.0, ge=0, description="k_t / k_n (linear only)")
+    tangential_damping_ratio: float = _constant(0.1, ge=0, description="γ_t / γ_n (linear only)")
+    clamp_normal: bool = _constant(False)
+
+    @classmethod
+    @functools.cache
+    def constants(cls) -> dict[str, tuple[object, object, Constant]]:
+        """name: (type, default, :class:`Constant`) of every field, in field order."""
+        types = typing.get_type_hints(cls)
+        return {f.name: (types[f.name], f.default, f.metadata["constant"]) for f in fields(cls)}
 
     def __post_init__(self):
-        if self.contact_model not in CONTACT_MODELS:
-            raise ValueError(f"material: contact_model = {self.contact_model!r} must be one of "
-                             f"{', '.join(map(repr, CONTACT_MODELS))}")
-        if not (math.isfinite(self.poisson_ratio) and -1 < self.poisson_ratio < 0.5):
-            raise ValueError(f"material: poisson_ratio = {self.poisson_ratio!r} must be in (-1, 0.5)")
-        if self.contact_model != "linear" and self.normal_stiffness is not None:
-            raise ValueError(f"material: normal_stiffness = {self.normal_stiffness!r} sets a linear spring; "
-                             f"contact_model = {self.contact_model!r} takes its stiffness from youngs_modulus")
-        positive = {"youngs_modulus": (self.youngs_modulus, MAX_YOUNGS_MODULUS, "Pa"),
-                    "impact_velocity": (self.impact_velocity, MAX_IMPACT_VELOCITY, "m/s")}
-        if self.normal_stiffness is not None:
-            positive["normal_stiffness"] = (self.normal_stiffness, MAX_NORMAL_STIFFNESS, "N/m")
-        for name, (value, most, unit) in positive.items():
-            if not (math.isfinite(value) and value > 0):
-                raise ValueError(f"material: {name} = {value!r} must be positive")
-            if value > most:
-                raise ValueError(f"material: {name} = {value!r} {unit} is not physical (at most {most:g} {unit})")
-        if not (0 < self.restitution <= 1):
-            raise ValueError(f"material: restitution = {self.restitution!r} must be in (0, 1]")
-        nonneg = {"friction": self.friction, "tangential_ratio": self.tangential_ratio,
-                  "tangential_damping_ratio": self.tangential_damping_ratio}
-        if self.wall_friction is not None:
-            nonneg["wall_friction"] = self.wall_friction
-        for name, value in nonneg.items():
-            if not (math.isfinite(value) and value >= 0):
-                raise ValueError(f"material: {name} = {value!r} must be zero or positive")
+        for name, (_, default, constant) in self.constants().items():
+            value = getattr(self, name)
+            if value is None and default is None:  # an optional constant left unset
+                continue
+            if problem := constant.problem(value):
+                raise ValueError(f"material: {name} = {value!r} {problem}")
+            if name == "contact_model" and value != "linear" and self.normal_stiffness is not None:
+                raise ValueError(f"material: normal_stiffness = {self.normal_stiffness!r} sets a linear spring; "
+                                 f"contact_model = {value!r} takes its stiffness from youngs_modulus")
 
     @property
     def model(self) -> int:
