@@ -12,6 +12,8 @@ import resource  # here, not when memory runs out: loading it then fails too
 import sys
 import time
 import warnings
+from dataclasses import dataclass, replace
+from decimal import Decimal
 from pathlib import Path
 
 
@@ -379,27 +381,25 @@ def _cmd_cg(args) -> int:
 
     if args.timestep is not None and not (math.isfinite(args.timestep) and args.timestep > 0):
         raise RunError(f"--timestep {args.timestep}: the time step must be a positive number of seconds")
-    if args.cylinder_radius is not None and not (math.isfinite(args.cylinder_radius) and args.cylinder_radius > 0):
-        raise RunError(f"--cylinder-radius {args.cylinder_radius}: the silo radius must be a positive length (m)")
     dump = not Path(args.source).is_dir() and is_liggghts_dump(args.source)
     for option, value in (("--pairs", args.pairs), ("--walls", args.walls), ("--timestep", args.timestep),
                           ("--cylinder-radius", args.cylinder_radius)):
         if value is not None and not dump:  # a run's snapshots hold their contacts, times and silo
             raise RunError(f"{option} {value} goes with a LIGGGHTS particle dump; {args.source} is not one")
     if dump:
-        source = open_liggghts(args.source, args.pairs, args.walls, args.timestep, args.t_min, args.t_max,
-                               args.cylinder_radius)
+        source = open_liggghts(args.source, args.pairs, args.walls, args.timestep, args.t_min, args.t_max)
+        if args.cylinder_radius is not None:  # after the dump is read: r_b is its largest radius
+            source = replace(source, cylinder_radius=args.cylinder_radius.metres(source.big_radius))
     else:
         source = open_run(args.source, t_min=args.t_min, t_max=args.t_max, phase=args.phase)
-    width = parse_length(args.width, source.big_radius)
+    width = args.width.metres(source.big_radius)
     if width > 2 * source.cylinder_radius:
         raise RunError(f"--width {args.width}: w = {width:.4g} m is wider than the silo (R_c = "
                        f"{source.cylinder_radius:.4g} m); a field that smooth is one number")
     kernel = make_kernel(args.kernel, width, args.cutoff)
     if args.spacing and ":" in args.grid:
         raise RunError(f"--spacing {args.spacing}: the grid {args.grid} has its point counts; give one or the other")
-    spacing = (parse_length(args.spacing, source.big_radius, "--spacing") if args.spacing
-               else suggested_spacing(kernel, source.big_radius))
+    spacing = args.spacing.metres(source.big_radius) if args.spacing else suggested_spacing(kernel, source.big_radius)
     try:
         parse_grid(args.grid, source.cylinder_radius, source.z_range, spacing)
     except ValueError as error:
@@ -437,37 +437,103 @@ def _cmd_cg(args) -> int:
     return 0
 
 
-_LENGTH = re.compile(r"\s*([-+]?[0-9.]+(?:[eE][-+]?\d+)?)\s*(rb|r_b|m)?\s*")
+# A length at the command line: a number with an optional unit, m, mm or rb (r_b, the largest
+# particle radius of the run, dump or plan; r_b is also read); a bare number has its option's unit.
+_LENGTH = re.compile(r"\s*([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)\s*([A-Za-z_]*)\s*")
+_UNITS = {"m": "m", "mm": "mm", "rb": "rb", "r_b": "rb"}
+_UNIT_WORDS = {"m": "metres", "rb": "r_b"}
+
+
+@dataclass(frozen=True)
+class Length:
+    """A length as given to ``option``: ``number`` in ``unit`` (m, mm or rb), the text as typed;
+    :meth:`metres` and :meth:`radii` resolve it, with r_b where the unit is not the one asked for."""
+    option: str
+    text: str
+    number: float
+    unit: str
+    item: str | None = None  # the list item, when the option takes a comma list
+
+    def __str__(self) -> str:
+        return self.text
+
+    def _head(self) -> str:
+        return f"{self.option} {self.text!r}: " + (f"{self.item!r}: " if self.item is not None else "")
+
+    def metres(self, big_radius: float | None) -> float:
+        if self.unit == "m":
+            return self.number
+        if self.unit == "mm":
+            return float(Decimal(self._number_text()) / 1000)
+        return self.number * self._big(big_radius)
+
+    def radii(self, big_radius: float | None) -> float:
+        """In units of r_b (12 significant digits, so that 35mm over r_b = 7.8125 mm is 4.48)."""
+        if self.unit == "rb":
+            return self.number
+        return float(f"{self.metres(big_radius) / self._big(big_radius):.12g}")
+
+    def _number_text(self) -> str:
+        return _LENGTH.fullmatch(self.item if self.item is not None else self.text).group(1)
+
+    def _big(self, big_radius: float | None) -> float:
+        if big_radius is None or not (math.isfinite(big_radius) and big_radius > 0):
+            raise ValueError(f"{self._head()}r_b is not known here: give it in "
+                             + ("m or mm" if self.unit == "rb" else "rb"))
+        return big_radius
+
+
+def _read_length(option: str, text: str, bare: str, item: str | None = None) -> Length:
+    """``text`` (or the list item ``item`` of it) as a :class:`Length`; a ValueError naming the
+    option and the value for anything but a positive, finite number with a known unit."""
+    if item == text.strip():  # a list of one: named once
+        item = None
+    value = text if item is None else item
+    head = f"{option} {text!r}: " + (f"{item!r} is " if item is not None else "")
+    match = _LENGTH.fullmatch(value)
+    if not match:
+        raise ValueError(f"{head}not a length in {_UNIT_WORDS[bare]} (a number with an optional unit m, mm or rb: "
+                         + ("4.5, 35mm, 4.5rb)" if bare == "rb" else "0.004, 4mm, 0.5rb)"))
+    unit = match.group(2) or bare
+    if unit not in _UNITS:
+        raise ValueError(f"{head}not a length: the unit {unit!r} is not m, mm or rb (a bare number is in "
+                         f"{_UNIT_WORDS[bare]})")
+    number = float(match.group(1))
+    if not (math.isfinite(number) and number > 0):
+        raise ValueError(f"{head}not a positive, finite length")
+    return Length(option, text, number, _UNITS[unit], item)
+
+
+def _length(option: str, bare: str):
+    """An argparse type: one :class:`Length`, a bare number in ``bare`` (m or rb)."""
+    def parse(value: str) -> Length:
+        try:
+            return _read_length(option, value, bare)
+        except ValueError as error:
+            raise argparse.ArgumentTypeError(str(error)) from None
+    return parse
+
+
+def _lengths(option: str, bare: str):
+    """An argparse type: a comma list of :class:`Length` (``4,4.5rb,35mm``), bare numbers in ``bare``."""
+    def parse(value: str) -> list[Length]:
+        try:
+            return [_read_length(option, value, bare, item.strip()) for item in value.split(",")]
+        except ValueError as error:
+            raise argparse.ArgumentTypeError(str(error)) from None
+    return parse
 
 
 def parse_length(text: str, big_radius: float, name: str = "width") -> float:
-    """A length in metres from ``0.01``, ``0.01m``, ``2rb`` or ``0.5rb`` (multiples of r_b)."""
-    match = _LENGTH.fullmatch(str(text))
-    if not match:
-        raise ValueError(f"{name} {text!r} not understood: give metres (0.008) or multiples of r_b (0.5rb)")
-    value = float(match.group(1)) * (big_radius if match.group(2) in ("rb", "r_b") else 1.0)
-    if not (math.isfinite(value) and value > 0):
-        raise ValueError(f"{name} {text!r} must be a positive length")
-    return value
-
-
-def _lengths_in_rb(value: str) -> list[float]:
-    """``4,4.5rb,6`` → [4.0, 4.5, 6.0] (multiples of r_b)."""
-    out = []
-    for item in value.split(","):
-        text = item.strip().removesuffix("rb").removesuffix("r_b")
-        try:
-            out.append(float(text))
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{item.strip()!r} is not a length in r_b (e.g. 4.5 or 4.5rb)") from None
-    return out
+    """A length in metres from ``0.01``, ``0.01m``, ``10mm``, ``2rb`` or ``0.5rb`` (multiples of r_b)."""
+    return _read_length(name, str(text), "m").metres(big_radius)
 
 
 def _cmd_reproduce(args) -> int:
-    from .reproduce import make_plan, reproduce
+    from .reproduce import reproduce
 
     _refuse_unless_folder(args.out, "--out")
-    plan = make_plan(args.preset, args.plan, apertures=args.apertures, widths=args.widths)
+    plan = _plan(args)
     if args.report_only:
         from .report import build_report
         path = build_report(args.out)
@@ -484,6 +550,27 @@ def _cmd_reproduce(args) -> int:
               "again to retry them", file=sys.stderr)
         return 1
     return 0
+
+
+def _plan(args):
+    """The plan of the preset, the plan file and --apertures and --widths, whose lengths in m or mm
+    are turned into r_b of the plan's run (read from the plan with stand-ins for them)."""
+    from .reproduce import PlanError, make_plan
+
+    lengths = {"apertures": args.apertures, "widths": args.widths}
+    converted = [given for given in lengths.values() if given and any(x.unit != "rb" for x in given)]
+    big_radius = None
+    if converted:
+        big_radius = make_plan(args.preset, args.plan, apertures=[1.0], widths=[1.0], remove_apertures=[1.0]).big_radius
+    radii = {key: None if given is None else [x.radii(big_radius) for x in given] for key, given in lengths.items()}
+    try:
+        return make_plan(args.preset, args.plan, **radii)
+    except PlanError as error:  # it names r_b: say which lengths they were
+        if not converted:
+            raise
+        given = "; ".join(f"{v[0].option} {v[0].text!r} is {','.join(f'{r:g}' for r in radii[k])} r_b"
+                          for k, v in lengths.items() if v in converted)
+        raise PlanError(f"{error} ({given})") from None
 
 
 def _refuse_unless_folder(path: Path, option: str) -> None:
@@ -639,7 +726,8 @@ def _thread_counts(value: str) -> list[int]:
     """``1,2`` → [1, 2] (each a whole number ≥ 1)."""
     return [_threads(item.strip()) for item in value.split(",")]
 # Options whose value may start with "-" (argparse would take "-1rb" for an option).
-_SIGNED = ("--width", "--t-min", "--t-max", "--time", "--index", "--cutoff", "--timestep", "--cylinder-radius")
+_SIGNED = ("--width", "--t-min", "--t-max", "--time", "--index", "--cutoff", "--timestep", "--cylinder-radius",
+           "--spacing", "--apertures", "--widths")
 
 
 def _join_signed(argv: list[str]) -> list[str]:
@@ -661,7 +749,14 @@ class UsageError(ValueError):
 
 class _Parser(argparse.ArgumentParser):
     def error(self, message):
+        head, _, rest = message.partition(": ")  # "argument --width: --width '2pc': ..." names it once
+        if head.startswith("argument ") and rest.startswith(head.removeprefix("argument ") + " "):
+            message = rest
         raise UsageError(f"{message} (see {self.prog} --help)")
+
+
+_LENGTHS_HELP = ("A length is a number with an optional unit: m, mm or rb (multiples of r_b), e.g. 0.0078m, 7.8mm, "
+                 "0.5rb; a bare number is in the unit its option names.")
 
 
 def parser() -> argparse.ArgumentParser:
@@ -704,10 +799,13 @@ def parser() -> argparse.ArgumentParser:
     export.add_argument("--force", action="store_true", help="overwrite an existing output file")
     export.set_defaults(func=_cmd_export)
 
-    cg = sub.add_parser("cg", help="coarse-grain snapshots into continuum fields (fields.nc)")
+    cg = sub.add_parser("cg", help="coarse-grain snapshots into continuum fields (fields.nc)",
+                        epilog=_LENGTHS_HELP + " r_b is the largest particle radius of the run, or of the first "
+                                               "frame of a LIGGGHTS dump.")
     cg.add_argument("source", type=_path("SOURCE", str), help="run directory, its snapshots/, a snapshot .h5 file, or a LIGGGHTS particle dump")
-    cg.add_argument("--width", required=True, help="kernel width w in the kernel's convention: metres (0.004) or "
-                                                    "multiples of r_b (0.5rb, 2rb)")
+    cg.add_argument("--width", required=True, type=_length("--width", "m"),
+                    help="kernel width w in the kernel's convention: a length, bare in metres (0.004 = 4mm), or "
+                         "0.5rb, 2rb")
     cg.add_argument("--cutoff", type=float, help="Gaussian cutoff in widths (default 4)")
     cg.add_argument("--kernel", choices=["gaussian", "paper-gaussian", "lucy"], default="gaussian",
                     help="gaussian: exp(-R^2/2w^2), w the standard deviation (default); paper-gaussian: the paper's "
@@ -716,8 +814,9 @@ def parser() -> argparse.ArgumentParser:
                     help="kinetic stresses against each snapshot's own velocity field, then averaged (the paper's, "
                          "default), or against the time-averaged one")
     cg.add_argument("--grid", default="rz", help="rz[:NRxNZ] (default), xz:NXxNZ or xyz:NXxNYxNZ")
-    cg.add_argument("--spacing", help="grid spacing for a grid given without counts: metres or multiples of r_b "
-                                      "(default min(σ, r_b)/2, σ the kernel's standard deviation)")
+    cg.add_argument("--spacing", type=_length("--spacing", "m"),
+                    help="grid spacing for a grid given without counts: a length, bare in metres (0.002, 2mm, "
+                         "0.25rb; default min(σ, r_b)/2, σ the kernel's standard deviation)")
     cg.add_argument("--t-min", type=_finite("--t-min"), help="first time after the opening (s); default: the steady window")
     cg.add_argument("--t-max", type=_finite("--t-max"), help="last time after the opening (s)")
     cg.add_argument("--phase", default="discharge", help="snapshots of this phase (default discharge)")
@@ -728,20 +827,26 @@ def parser() -> argparse.ArgumentParser:
     cg.add_argument("--pairs", type=_path("--pairs", str), help="LIGGGHTS: dump local of compute pair/gran/local")
     cg.add_argument("--walls", type=_path("--walls", str), help="LIGGGHTS: dump local of compute wall/gran/local")
     cg.add_argument("--timestep", type=float, help="LIGGGHTS: the time step (s), so that times are in seconds")
-    cg.add_argument("--cylinder-radius", type=float, help="LIGGGHTS: the silo radius for the grid (m)")
+    cg.add_argument("--cylinder-radius", type=_length("--cylinder-radius", "m"),
+                    help="LIGGGHTS: the silo radius for the grid, a length, bare in metres (0.1, 100mm, 12rb; "
+                         "default: the particles' extent)")
     cg.add_argument("--out", type=_path("--out", str), help="output NetCDF file (default RUN_DIR/fields.nc)")
     cg.add_argument("--force", action="store_true", help="overwrite an existing output file")
     cg.add_argument("--plain", action="store_true", help="plain lines instead of a progress bar")
     cg.set_defaults(func=_cmd_cg)
 
     rep = sub.add_parser("reproduce", help="the paper's figures: a sweep over orifice radii, coarse-grained, "
-                                           "with report.html")
+                                           "with report.html",
+                         epilog=_LENGTHS_HELP + " A list is comma-separated (0.5rb,1rb,7.8mm). r_b is "
+                                                "particles.big_radius of the plan's run.")
     from .reproduce import PLANS
     rep.add_argument("--preset", help=f"the scale: {', '.join(PLANS)} (default tiny; docs/reproduce.md)")
     rep.add_argument("--plan", type=_path("--plan", str), help="TOML file of plan keys (may name its preset; see docs/reproduce.md)")
     rep.add_argument("--out", type=_path("--out"), required=True, help="sweep directory (an interrupted sweep continues)")
-    rep.add_argument("--apertures", type=_lengths_in_rb, help="orifice radii in r_b, e.g. 3.5,4,4.5")
-    rep.add_argument("--widths", type=_lengths_in_rb, help="coarse-graining widths in r_b, e.g. 0.5,1,2")
+    rep.add_argument("--apertures", type=_lengths("--apertures", "rb"),
+                     help="orifice radii, lengths bare in r_b: 3.5,4,4.5 (or 4rb,70mm,0.07m)")
+    rep.add_argument("--widths", type=_lengths("--widths", "rb"),
+                     help="coarse-graining widths w, lengths bare in r_b: 0.5,1,2 (or 0.5rb,7.8mm)")
     rep.add_argument("--scheduler", help="address of a running Dask scheduler (default: a LocalCluster)")
     rep.add_argument("--workers", type=_count("--workers"), help="LocalCluster worker processes (default: one per core)")
     rep.add_argument("--report-only", action="store_true", help="only redraw the figures and report.html")
