@@ -749,8 +749,9 @@ def _equal_species(results: SweepResults, rows: list[dict]) -> list[dict]:
         h, sigma, _ = bootstrap_estimate(heights, near_axis(ds, R))
         sigma = np.maximum(sigma, float(ds["z"][1] - ds["z"][0]) / math.sqrt(12))  # h_m is a grid row: its rounding
         z, p = _rows(axis_band(ds["partial_kinetic_pressure"], R), top / 2, top)
-        noise = float(np.nanmedian(_rows(axis_band(ds["partial_kinetic_pressure_uncertainty"], R), top / 2, top)[1]
-                                   / np.abs(p))) if "partial_kinetic_pressure_uncertainty" in ds else math.nan
+        with np.errstate(invalid="ignore", divide="ignore"):  # 0/0 where a species is absent: left out as NaN
+            noise = float(np.nanmedian(_rows(axis_band(ds["partial_kinetic_pressure_uncertainty"], R), top / 2, top)[1]
+                                       / np.abs(p))) if "partial_kinetic_pressure_uncertainty" in ds else math.nan
         for name, hm, dhm in zip(readings, h, sigma):
             verdict = F.UNMEASURABLE if not noise <= F.EQUAL_ACROSS_TYPES else F.HOLDS if math.isfinite(hm) else F.FAILS
             per_reading[name][r["aperture"]] = {"h_m": float(hm), "h_m_uncertainty": float(dhm), "h_m_over_R": hm / R,
