@@ -597,8 +597,10 @@ def _cmd_validate(args) -> int:
         command = ["siloflow", "validate", *map(str, args.sweeps), "--out", str(out)] + (["--force"] if args.force
                                                                                          else [])
         table = validate(args.sweeps, out, force=args.force, command=command)
-    print(f"wrote {out / 'convergence.html'}, convergence.json and figures/ ({len(table['sweeps'])} sweep(s): "
-          f"{', '.join(s['name'] for s in table['sweeps'])})")
+    variants = [s["name"] for check in table.get("stiffness", []) for s in check["sweeps"][1:]]
+    print(f"wrote {out / 'convergence.html'}, convergence.json and figures/ ({len(table['sweeps'])} size(s): "
+          f"{', '.join(s['name'] for s in table['sweeps'])}"
+          + (f"; stiffness check: {', '.join(variants)})" if variants else ")"))
     print(table["summary"])
     return 0
 
