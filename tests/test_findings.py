@@ -142,7 +142,7 @@ def test_equal_species_above_a_height():
     assert math.isnan(F.equal_above(z, species + np.arange(3)[:, None], 0.01))
 
 
-SPECIES = R_B * (0.5 + np.arange(7, 0, -1) / 16)
+TYPE_RADII = R_B * (0.5 + np.arange(7, 0, -1) / 16)
 BLOCKS, RHO, G = 5, 7520.0, 10.0
 BROKEN = frozenset({"segregated", "dip", "parabola", "linear speed", "bump", "p_c with R", "h_c fixed", "width shift",
                     "species peak", "hot", "slow fall", "small hot", "h_m with R", "squares"})
@@ -178,15 +178,15 @@ def _fields(R: float, width: float, rng, broken=frozenset(), noise: float = 0.00
     p_k = kinetic(h_c)
     bump = 0.5 * np.exp(-((zz - 0.3 * R) / (0.1 * R)) ** 2) if "bump" in broken else 0
     p_c = 1e4 * (R / (4 * R_B) if "p_c with R" in broken else 1) * (np.tanh(up / (0.5 * R)) + bump) * (zz <= top)
-    cube = SPECIES ** (2 if "squares" in broken else 3)
-    weight = SPECIES ** (-1.0 if "small hot" in broken else 2.0)
+    cube = TYPE_RADII ** (2 if "squares" in broken else 3)
+    weight = TYPE_RADII ** (-1.0 if "small hot" in broken else 2.0)
     z_m = 3 * R if "h_m with R" in broken else 24 * R_B
     mix = 1 / (1 + np.exp(-(zz - z_m) / R_B))
-    p_j = p_k[None] * (weight[:, None, None] / weight.sum() * (1 - mix[None]) + mix[None] / SPECIES.size)
+    p_j = p_k[None] * (weight[:, None, None] / weight.sum() * (1 - mix[None]) + mix[None] / TYPE_RADII.size)
     if "species peak" in broken:  # below z_m the largest species peaks 4 r_b higher
         p_j[0] = kinetic(h_c + 4 * R_B) * p_j[0] / np.where(p_k > 0, p_k, 1.0) * (1 - mix) + p_j[0] * mix
     phi_j = phi[None] * (cube / cube.sum())[:, None, None]
-    by_size = np.argsort(-SPECIES, kind="stable")
+    by_size = np.argsort(-TYPE_RADII, kind="stable")
     cumulative = np.empty_like(p_j)
     cumulative[by_size] = np.cumsum(p_j[by_size], axis=0)
     variables = {}
@@ -199,7 +199,7 @@ def _fields(R: float, width: float, rng, broken=frozenset(), noise: float = 0.00
         variables |= {name: (dims, mean), f"{name}_block": (("block",) + dims, blocks),
                       f"{name}_uncertainty": (dims, np.std(blocks, axis=0, ddof=1) / math.sqrt(BLOCKS))}
     momentum = np.zeros(phi_j.shape + (3,))
-    excess = 1 + 0.5 * (SPECIES < 0.6 * R_B) * ("segregated" in broken)  # the smallest species' outflow
+    excess = 1 + 0.5 * (TYPE_RADII < 0.6 * R_B) * ("segregated" in broken)  # the smallest species' outflow
     momentum[..., 2] = RHO * phi_j * v_z * excess[:, None, None]
     wiggle = rng.standard_normal((BLOCKS,) + momentum.shape)
     variables |= {"partial_momentum": (("species", "r", "z", "i"), momentum),
@@ -215,7 +215,7 @@ def _synthetic_sweep(broken=frozenset(), apertures=(4.0, 5.0, 6.5, 8.0), widths=
     reinsert runs' W_f the fields' flux through the orifice, the remove runs' W_r = W_f."""
     rng = np.random.default_rng(7)
     main = apertures[-1]
-    results = SweepResults(directory=Path("."), manifest={}, big_radius=R_B, species_radius=SPECIES, density=RHO,
+    results = SweepResults(directory=Path("."), manifest={}, big_radius=R_B, species_radius=TYPE_RADII, density=RHO,
                            gravity=G, cylinder_radius=16 * R_B, t_d=math.sqrt(2 * R_B / G), apertures=list(apertures),
                            reference_apertures=[main, 6.5, 5.0], widths=list(widths))
     for a in apertures:
