@@ -234,7 +234,7 @@ def test_cli_bench_json_and_errors(cache, capsys, monkeypatch):
         (line,) = capsys.readouterr().err.strip().splitlines()
         assert message in line
     assert cli.main(["bench", "--sizes", str(N), "--steps", "0"]) == 2
-    assert "steps = 0 must be a positive integer" in capsys.readouterr().err
+    assert "--steps 0: must be a whole number, at least 1" in capsys.readouterr().err
     assert cli.main(["bench", "--sizes", str(N), "--threads", "1,0"]) == 2
     assert "--threads 0: must be a whole number" in capsys.readouterr().err
     monkeypatch.setattr(peer, "find_liggghts", lambda: (failing, failing))
