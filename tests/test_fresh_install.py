@@ -7,33 +7,9 @@ import sys
 from pathlib import Path
 
 import pytest
+from test_reproduce import PLAN  # the reduced sweep: two apertures, 300 particles
 
 ROOT = Path(__file__).parents[1]
-PLAN = """
-preset = "tiny"
-reference_aperture = 4.0
-apertures = [4.0]
-widths = [1.0]
-remove_duration = 0.2
-reinsert_duration = 0.3
-snapshot_interval = 0.05
-
-[run]
-seed = 5
-
-[run.particles]
-count = 300
-
-[run.silo]
-cylinder_radius = 0.109375
-
-[run.protocol]
-settle_threshold = 1e-3
-settle_max_time = 0.5
-
-[run.material]
-youngs_modulus = 1.2e7
-"""
 
 
 @pytest.mark.slow
