@@ -40,18 +40,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
-R_B = 1 / 64
-BASE = {
-    "seed": 5,
-    "particles": {"count": 300},
-    "material": {"youngs_modulus": 1.2e7},
-    "silo": {"cylinder_radius": 7 * R_B, "orifice_radius": 3.5 * R_B},
-    "protocol": {"gas_solid_fraction": 0.38, "settle_threshold": 1e-3, "settle_max_time": 0.3,
-                 "discharge_duration": 0.1},
-    "numerics": {"dt_fraction": 0.05},
-    "measurements": {"interval": 0.02},
-    "output": {"snapshot_interval": 0.02, "checkpoint_interval": 0.1},
-}
+from kill_points import CONFIG as KILL_POINTS_CONFIG
+from kill_points import R_B
+
+# kill_points' small soft run, with more particles and a wider orifice (merged() copies it)
+BASE = {**KILL_POINTS_CONFIG, "particles": {"count": 300},
+        "silo": {"cylinder_radius": 7 * R_B, "orifice_radius": 3.5 * R_B}}
 # settling that lasts several seconds of wall time, for the signal cases
 SLOW = {"particles": {"count": 400}, "protocol": {"settle_threshold": 1e-9, "settle_max_time": 1.5,
                                                    "discharge_duration": 0.3},
